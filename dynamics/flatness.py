@@ -33,6 +33,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from .models import N_PARAMS, params_vector, unpack_params
 from .params import VehicleParams
 
 #: Names of the outputs of :func:`flatness_function`, in order.
@@ -43,27 +44,6 @@ OUTPUT_NAMES = ("xL", "vL", "aL", "xQ", "vQ", "aQ", "q", "dq", "ddq", "omega", "
 N_XL_DERIVS = 7
 #: Number of yaw derivatives the map consumes (0..2).
 N_PSI_DERIVS = 3
-#: Length of the vehicle parameter vector.
-N_PARAMS = 10
-
-
-def params_vector(params: VehicleParams) -> np.ndarray:
-    """Parameter vector ``p = (m_Q, m_L, l, g, J11, J12, J13, J22, J23, J33)``.
-
-    Shared by every casadi Function of slung that takes the vehicle as an input.
-    """
-    J = params.inertia
-    return np.array([params.quad_mass, params.load_mass, params.cable_length, params.gravity,
-                     J[0, 0], J[0, 1], J[0, 2], J[1, 1], J[1, 2], J[2, 2]], dtype=float)
-
-
-def unpack_params(p):
-    """Split a symbolic or numeric parameter vector into (m_Q, m_L, l, g, J (3x3))."""
-    mQ, mL, l, g = p[0], p[1], p[2], p[3]
-    J = ca.vertcat(ca.horzcat(p[4], p[5], p[6]),
-                   ca.horzcat(p[5], p[7], p[8]),
-                   ca.horzcat(p[6], p[8], p[9]))
-    return mQ, mL, l, g, J
 
 
 def _vee(S):
@@ -174,7 +154,8 @@ def _as_derivs(xL_derivs, psi_derivs):
     if P.ndim == 1:
         P = P[None]
     if P.shape != (X.shape[0], N_PSI_DERIVS):
-        raise ValueError(f"psi_derivs must have shape ({X.shape[0]}, 3), got {np.shape(psi_derivs)}")
+        raise ValueError(
+            f"psi_derivs must have shape ({X.shape[0]}, 3), got {np.shape(psi_derivs)}")
     return X, P
 
 

@@ -1,8 +1,8 @@
 """SO(3) / so(3) helpers in numpy and casadi.
 
 Conventions follow the paper (Sreenath, Lee, Kumar 2013, after eq. 3): the *hat map*
-:math:`\\hat{\\cdot}: \\mathbb{R}^3 \\to \\mathfrak{so}(3)` satisfies :math:`\\hat{x} y = x \\times y`,
-and ``vee`` is its inverse. ``R`` maps body to world coordinates.
+``hat: R^3 -> so(3)`` satisfies ``hat(x) y = x cross y``, and ``vee`` is its inverse.
+``R`` maps body to world coordinates.
 
 Numpy functions accept one vector/matrix or a stack (leading batch axes) where stated.
 The casadi versions (``*_ca``) accept ``SX``/``MX``/``DM`` 3-vectors and 3x3 matrices.
