@@ -81,3 +81,33 @@ def test_round_trip_detects_a_wrong_vehicle():
     sol = solve_ivp(rhs, (0, 1.0), x0, method="DOP853", rtol=1e-10, atol=1e-10)
     err = np.linalg.norm(sol.y[0:3, -1] - fm_wrong.at(ref, [1.0])["xL"][0])
     assert err > 100 * ROUNDTRIP_TOL
+
+
+def test_round_trip_through_the_hybrid_simulator_converges_at_second_order():
+    """The same round trip through slung's own simulator (RK4 with the input held over each step).
+
+    The held input is the map's value at the step midpoint, so the hold error is O(dt^2):
+    the load error must fall ~4x per halving of dt and be below 1e-6 m at 1 ms
+    (measured: 2.8e-6, 7.1e-7, 1.8e-7 m at 2, 1, 0.5 ms over 2 s of the T0 = 4 s circle).
+    """
+    from dynamics.simulate import simulate
+
+    fm = FlatnessMap(P)
+    ref = CircularLoadTrajectory(Ax=1.0, Ay=1.5, Az=0.0, T0=4.0)
+    o0 = fm.at(ref, [0.0])
+    x0 = taut_state(o0["xL"][0], o0["vL"][0], o0["q"][0], o0["omega"][0], o0["R"][0],
+                    o0["Omega"][0])
+    errors = []
+    for dt in (2e-3, 1e-3, 5e-4):
+        grid = np.arange(0.0, 2.0 + dt / 2, dt)
+        o = fm.at(ref, grid + dt / 2)
+        U = np.column_stack([o["f"], o["M"]])
+
+        def controller(t, state, U=U, dt=dt):
+            return U[int(round(t / dt))]
+
+        res = simulate(P, x0, "taut", controller, 2.0, dt=dt)
+        assert res.status == "completed" and not res.events
+        errors.append(np.max(np.linalg.norm(res.x_L - fm.at(ref, res.t)["xL"], axis=1)))
+    assert errors[1] < 1e-6
+    assert 3.0 < errors[0] / errors[1] < 5.0 and 3.0 < errors[1] / errors[2] < 5.0
