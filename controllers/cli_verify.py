@@ -1,0 +1,122 @@
+"""``slung verify OUT.csv``: closed-loop verification of a planned trajectory file.
+
+Reads the CSV and its sidecar (:func:`planner.csvio.read_trajectory_files`), rebuilds the exact
+trajectory from the sidecar's ``"trajectory"`` entry, flies it with the hybrid geometric
+controller (:func:`controllers.verify.verify`) and prints the report. Exit 0 when every
+tolerance holds, 5 otherwise (or when the simulation cannot complete), 3 for invalid input.
+The module top level stays light (no casadi/matplotlib import).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from typing import Any
+
+__all__ = ["add_parser", "run"]
+
+
+def _floats3(text: str):
+    parts = [p for p in text.replace(",", " ").split() if p]
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a distance in m or three numbers 'dx,dy,dz', got {text!r}") from None
+    if len(vals) == 1:
+        return vals[0]
+    if len(vals) == 3:
+        return tuple(vals)
+    raise argparse.ArgumentTypeError(
+        f"expected a distance in m or three numbers 'dx,dy,dz', got {text!r}")
+
+
+def add_parser(subparsers: Any) -> None:
+    """Register ``slung verify``."""
+    p = subparsers.add_parser(
+        "verify", help="fly a trajectory file in closed loop and check the tracking",
+        description="Fly OUT.csv (+ OUT.json) in the hybrid simulator with the geometric "
+                    "load-position controller (Sreenath, Lee, Kumar 2013, Prop. 3; Lee et al. "
+                    "2010 while the cable is slack) and check the load position error. "
+                    "Exit 0 if within tolerances, 5 otherwise.")
+    p.add_argument("csv", metavar="OUT.csv", help="trajectory CSV (its sidecar OUT.json next "
+                                                  "to it)")
+    p.add_argument("--load-mass-error", type=float, default=0.0, metavar="FRAC",
+                   help="simulated load mass is (1 + FRAC) m_L; the controller uses m_L "
+                        "(e.g. 0.2)")
+    p.add_argument("--cable-length-error", type=float, default=0.0, metavar="FRAC",
+                   help="simulated cable length is (1 + FRAC) l")
+    p.add_argument("--position-offset", type=_floats3, default=0.0, metavar="M",
+                   help="initial load position offset: a distance in m (random direction, "
+                        "--seed) or 'dx,dy,dz'")
+    p.add_argument("--attitude-offset-deg", type=float, default=0.0, metavar="DEG",
+                   help="initial attitude offset about a random axis (--seed), deg")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random directions")
+    p.add_argument("--max-error", type=float, default=0.05, metavar="M",
+                   help="tolerance on the max load position error, m (default 0.05)")
+    p.add_argument("--final-error", type=float, default=None, metavar="M",
+                   help="tolerance on the final load position error, m (default: none)")
+    p.add_argument("--settle-time", type=float, default=0.0, metavar="S",
+                   help="apply --max-error only after this time, s (default 0)")
+    p.add_argument("--dt", type=float, default=1e-3, metavar="S",
+                   help="simulation step, s (default 0.001)")
+    p.add_argument("--derivatives", default="computed",
+                   help="command derivatives: computed (default), nominal (paper), model")
+    p.add_argument("--no-saturation", action="store_true",
+                   help="do not clip the thrust to the sidecar's limits")
+    p.add_argument("--plot", metavar="PREFIX",
+                   help="write PREFIX_errors.png and PREFIX_paths.png")
+    p.set_defaults(_verify_command=True)
+
+
+def _save(fig, path: str) -> None:
+    import tempfile
+
+    d = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=".slung-", suffix=".png", dir=d)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=110, format="png")
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Execute ``slung verify``; returns the exit code (0 passed, 5 failed)."""
+    from dynamics.errors import InvalidInputError
+
+    from .verify import VerifyOptions, verify_file
+
+    opts = VerifyOptions(load_mass_error=args.load_mass_error,
+                         cable_length_error=args.cable_length_error,
+                         position_offset=args.position_offset,
+                         attitude_offset_deg=args.attitude_offset_deg, seed=args.seed,
+                         max_error=args.max_error, final_error=args.final_error,
+                         settle_time=args.settle_time, dt=args.dt,
+                         saturate=not args.no_saturation, derivatives=args.derivatives)
+    if args.plot:
+        d = os.path.dirname(os.path.abspath(args.plot))
+        if not os.path.isdir(d) or not os.access(d, os.W_OK):
+            raise InvalidInputError(f"--plot: directory {d} does not exist or is not writable")
+    report = verify_file(args.csv, opts)
+    print(report.to_text())
+    if args.plot:
+        from .plotting import paths_figure, tracking_error_figure
+
+        tf_samples = None
+        try:
+            from planner.csvio import read_trajectory_files
+            tf_samples = read_trajectory_files(args.csv).samples
+        except Exception:  # pragma: no cover - already read once by verify_file
+            tf_samples = None
+        _save(tracking_error_figure(report), args.plot + "_errors.png")
+        _save(paths_figure(report, planned_xQ=None if tf_samples is None
+                           else tf_samples.get("xQ")), args.plot + "_paths.png")
+        print(f"wrote {args.plot}_errors.png, {args.plot}_paths.png")
+    if not report.success:
+        import sys
+        print(f"slung: error: verification failed: {report.message}", file=sys.stderr)
+        return 5
+    return 0

@@ -1,0 +1,154 @@
+"""Validated options of the planner (:func:`planner.api.plan`)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+from typing import Optional
+
+from dynamics.errors import InvalidInputError
+
+__all__ = ["PlanOptions"]
+
+_LINEAR_SOLVERS = ("mumps",)
+
+
+def _check(cond: bool, msg: str) -> None:
+    if not cond:
+        raise InvalidInputError(msg)
+
+
+@dataclass(frozen=True)
+class PlanOptions:
+    """Options of the spline NLP (all validated on construction).
+
+    Parameters
+    ----------
+    sample_dt : float
+        Step (s) of the output grid of :meth:`PlanResult.samples` / the CSV, default 0.01.
+    degree : int
+        B-spline degree of the load path, >= 7 (C^6: the moment needs x_L^(6)), default 7.
+    ctrl_per_segment : int
+        Free control points per waypoint segment (besides the 2 x 7 pinned by the rest
+        conditions), default 6. More gives the optimiser more freedom and costs time.
+    samples_per_span : int
+        Collocation samples per knot span of the spline (uniform in normalised time),
+        default 8: the min-time optimum rides its limits over whole intervals and a sparser
+        grid lets the spline bulge past them between samples.
+    dense_dt : float
+        Step (s) of the exact post-solve check of every constraint, default 0.005 (<= 0.01).
+    check_tol : float
+        Relative tolerance of that check (of the limit's scale), default 1e-3.
+    max_refinements : int
+        How many times the collocation grid may be doubled after a failed check, default 3.
+    backoff : float
+        Relative tightening of every inequality at the collocation samples, so the
+        trajectory between samples stays inside the limits, default 5e-3.
+    rate_backoff : float
+        Relative tightening of the body-rate limit at the samples, default 0.03 (the body
+        rate depends on x_L^(5), which bulges more between samples).
+    tol : float
+        Ipopt ``tol``, default 1e-6.
+    max_iter : int
+        Ipopt ``max_iter``, default 500.
+    print_level : int
+        Ipopt ``print_level`` (0..12), default 0.
+    smoothness_weight : float
+        Weight of the normalised smoothness regulariser in ``min_time`` (relative to the
+        normalised duration), default 1e-3.
+    default_max_tilt_deg : float or None
+        Tilt limit (deg) applied when the mission sets none, default 60. Without it the
+        min-time optimum tilts past 110 deg with the load above the quadrotor.
+        ``None`` disables the default.
+    default_max_cable_angle_deg : float or None
+        Swing limit (deg) applied when the mission sets none, default 70; ``None`` disables.
+    default_tension_fraction : float
+        When the mission's ``tension_min`` is 0, the plan keeps the tension above this
+        fraction of the hanging weight m_L g (a taut-cable margin), default 0.1.
+    obstacle_margin : float
+        Clearance (m) added to every obstacle radius, default 0.05.
+    duration_guess_factor : float
+        The initial guess uses this multiple of the conservative duration, default 1.0.
+    """
+
+    sample_dt: float = 0.01
+    degree: int = 7
+    ctrl_per_segment: int = 6
+    samples_per_span: int = 8
+    dense_dt: float = 0.005
+    check_tol: float = 1e-3
+    max_refinements: int = 3
+    backoff: float = 5e-3
+    rate_backoff: float = 0.03
+    tol: float = 1e-6
+    max_iter: int = 500
+    print_level: int = 0
+    smoothness_weight: float = 1e-3
+    default_max_tilt_deg: Optional[float] = 60.0
+    default_max_cable_angle_deg: Optional[float] = 70.0
+    default_tension_fraction: float = 0.1
+    obstacle_margin: float = 0.05
+    duration_guess_factor: float = 1.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if v is None:
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise InvalidInputError(f"option {f.name} must be a number, got {v!r}")
+            if not math.isfinite(v):
+                raise InvalidInputError(f"option {f.name} must be finite, got {v!r}")
+        for name in ("degree", "ctrl_per_segment", "samples_per_span", "max_refinements",
+                     "max_iter", "print_level"):
+            _check(float(getattr(self, name)).is_integer(),
+                   f"option {name} must be an integer, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, int(getattr(self, name)))
+        _check(0 < self.sample_dt <= 1.0,
+               f"option sample_dt must be in (0, 1] s, got {self.sample_dt}")
+        _check(7 <= self.degree <= 11, f"option degree must be in 7..11, got {self.degree}")
+        _check(1 <= self.ctrl_per_segment <= 40,
+               f"option ctrl_per_segment must be in 1..40, got {self.ctrl_per_segment}")
+        _check(2 <= self.samples_per_span <= 64,
+               f"option samples_per_span must be in 2..64, got {self.samples_per_span}")
+        _check(0 < self.dense_dt <= 0.01,
+               f"option dense_dt must be in (0, 0.01] s, got {self.dense_dt}")
+        _check(0 < self.check_tol < 0.1,
+               f"option check_tol must be in (0, 0.1), got {self.check_tol}")
+        _check(0 <= self.max_refinements <= 6,
+               f"option max_refinements must be in 0..6, got {self.max_refinements}")
+        _check(0 <= self.backoff < 0.05, f"option backoff must be in [0, 0.05), got {self.backoff}")
+        _check(0 <= self.rate_backoff < 0.2,
+               f"option rate_backoff must be in [0, 0.2), got {self.rate_backoff}")
+        _check(0 < self.tol < 1e-2, f"option tol must be in (0, 1e-2), got {self.tol}")
+        _check(1 <= self.max_iter <= 10000,
+               f"option max_iter must be in 1..10000, got {self.max_iter}")
+        _check(0 <= self.print_level <= 12,
+               f"option print_level must be in 0..12, got {self.print_level}")
+        _check(0 <= self.smoothness_weight <= 1.0,
+               f"option smoothness_weight must be in [0, 1], got {self.smoothness_weight}")
+        if self.default_max_tilt_deg is not None:
+            _check(0 < self.default_max_tilt_deg < 90,
+                   f"option default_max_tilt_deg must be in (0, 90) or None, "
+                   f"got {self.default_max_tilt_deg}")
+        if self.default_max_cable_angle_deg is not None:
+            _check(0 < self.default_max_cable_angle_deg < 90,
+                   f"option default_max_cable_angle_deg must be in (0, 90) or None, "
+                   f"got {self.default_max_cable_angle_deg}")
+        _check(0 <= self.default_tension_fraction < 1,
+               f"option default_tension_fraction must be in [0, 1), got "
+               f"{self.default_tension_fraction}")
+        _check(0 <= self.obstacle_margin <= 1,
+               f"option obstacle_margin must be in [0, 1] m, got {self.obstacle_margin}")
+        _check(0.2 <= self.duration_guess_factor <= 10,
+               f"option duration_guess_factor must be in [0.2, 10], got "
+               f"{self.duration_guess_factor}")
+
+    def replace(self, **changes) -> "PlanOptions":
+        """A validated copy with some options changed (unknown names raise)."""
+        names = {f.name for f in fields(self)}
+        bad = [k for k in changes if k not in names]
+        if bad:
+            raise InvalidInputError(
+                f"unknown option {bad[0]!r}; allowed: {', '.join(sorted(names))}")
+        return replace(self, **changes)

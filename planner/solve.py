@@ -1,0 +1,549 @@
+r"""Planning pipeline: pre-checks, time allocation, initial guess, NLP solve, dense check.
+
+See :func:`plan`. The load path is one clamped B-spline in normalised time
+:math:`\tau = t/T` through all waypoints; the waypoints' normalised passage times are
+fixed ratios (from the square roots of the segment lengths, the time scaling of an
+acceleration-limited move, or from the waypoints' own times when given) and the total
+duration ``T`` is a variable (``min_time``) or fixed (``fixed_time``). Yaw is not
+optimised: it is held at the waypoint yaws (0 when none is given; a missing yaw repeats the
+previous one) with a C^2 quintic-smoothstep transition between waypoints.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from dynamics.errors import InfeasibleError, InvalidInputError, MissionError, SolverError
+from dynamics.flatness import FlatnessMap, params_vector
+
+from .constraints import ResolvedLimits, check_samples, resolve_limits, worst_of
+from .nlp import N_XD, NLPInput, Structure, get_solver, solve_nlp
+from .options import PlanOptions
+from .result import PlanResult
+from .spline import basis_matrix, yaw_profile
+from .trajectory import FlatTrajectory
+
+__all__ = ["plan"]
+
+_SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+_INFEASIBLE = ("Infeasible_Problem_Detected",)
+
+
+# ------------------------------------------------------------------ mission data ---------
+
+def _waypoint_arrays(mission):
+    wps = mission.waypoints
+    if len(wps) < 2:
+        raise MissionError(f"a mission needs at least 2 waypoints, got {len(wps)}")
+    pos = np.array([np.asarray(w.position, dtype=float).reshape(3) for w in wps])
+    vel = [None if w.velocity is None else np.asarray(w.velocity, dtype=float).reshape(3)
+           for w in wps]
+    times = [None if w.time is None else float(w.time) for w in wps]
+    if times[0] not in (None, 0.0):
+        raise MissionError(f"the first waypoint is the start: its time must be 0, got {times[0]}")
+    known = [(i, t) for i, t in enumerate(times) if t is not None]
+    for (_, a), (j, b) in zip(known[:-1], known[1:], strict=True):
+        if not b > a:
+            raise MissionError(f"waypoint times must increase, waypoint {j} has {b} <= {a}")
+    return pos, vel, times
+
+
+def _allocation(pos, times, T):
+    """Normalised passage times of the waypoints (0 first, 1 last).
+
+    Free waypoints are spread between anchors (start, goal, waypoints with a time) in
+    proportion to the square root of the segment lengths.
+    """
+    K = pos.shape[0]
+    seg = np.linalg.norm(np.diff(pos, axis=0), axis=1)
+    w = np.sqrt(seg) + 1e-3 * max(float(np.sqrt(seg).max()), 1e-3)
+    anchors = {0: 0.0, K - 1: 1.0}
+    for i, t in enumerate(times):
+        if t is not None and 0 < i and T is not None:
+            anchors[i] = min(t / T, 1.0)
+    tau = np.zeros(K)
+    idx = sorted(anchors)
+    for a, b in zip(idx[:-1], idx[1:], strict=True):
+        cw = np.concatenate([[0.0], np.cumsum(w[a:b])])
+        tau[a:b + 1] = anchors[a] + (anchors[b] - anchors[a]) * cw / cw[-1]
+    return tau
+
+
+def _yaw_values(mission):
+    vals, last = [], None
+    given = [w.yaw for w in mission.waypoints if w.yaw is not None]
+    first = float(given[0]) if given else 0.0
+    for w in mission.waypoints:
+        if w.yaw is not None:
+            last = float(w.yaw)
+        vals.append(first if last is None else last)
+    return np.array(vals)
+
+
+# ------------------------------------------------------------------- pre-checks ----------
+
+def _prechecks(mission, lim: ResolvedLimits, pos, vel) -> None:
+    veh = mission.vehicle
+    hover = veh.hover_thrust
+    if hover > lim.thrust_upper:
+        raise InfeasibleError(
+            f"hover thrust (m_Q + m_L) g = {hover:.4g} N exceeds the usable thrust "
+            f"{lim.thrust_upper:.4g} N (thrust_max after control_reserve)",
+            worst_violation={"constraint": "thrust_upper", "time": 0.0,
+                             "amount": (hover - lim.thrust_upper) / lim.thrust_upper})
+    if hover < lim.thrust_lower:
+        raise InfeasibleError(
+            f"hover thrust {hover:.4g} N is below the usable minimum thrust "
+            f"{lim.thrust_lower:.4g} N (thrust_min after control_reserve)",
+            worst_violation={"constraint": "thrust_lower", "time": 0.0,
+                             "amount": (lim.thrust_lower - hover) / lim.thrust_upper})
+    if veh.load_mass * veh.gravity < lim.tension_min:
+        raise InfeasibleError(
+            f"the hanging load's tension m_L g = {veh.load_mass * veh.gravity:.4g} N is below "
+            f"tension_min = {lim.tension_min:.4g} N at rest",
+            worst_violation={"constraint": "tension", "time": 0.0,
+                             "amount": (lim.tension_min - veh.load_mass * veh.gravity)
+                             / lim.tension_scale})
+    for k in range(lim.n_obstacles):
+        c, r = lim.obstacle_centers[k], lim.obstacle_clearance[k]
+        for i in (0, pos.shape[0] - 1):
+            if vel[i] is None:   # at rest the load hangs: cable from x_L to x_L + l e3
+                a = pos[i][None]
+                b = a + np.array([[0.0, 0.0, veh.cable_length]])
+                from .constraints import segment_distance
+                d = float(segment_distance(c, b, a)[0])
+                if d < r:
+                    which = "start" if i == 0 else "goal"
+                    raise InfeasibleError(
+                        f"the {which} (load, cable, quadrotor hanging) is within obstacle {k} "
+                        f"(distance {d:.3g} m < radius + margin {r:.3g} m)",
+                        worst_violation={"constraint": f"obstacle_{k}",
+                                         "time": 0.0 if i == 0 else math.nan,
+                                         "amount": (r - d) / r})
+
+
+def _min_duration_bound(mission, lim, pos, vel) -> float:
+    """Lower bound (s) on any rest-to-rest duration from the thrust limit.
+
+    The centre of mass of quadrotor + load obeys :math:`(m_Q + m_L)(\\ddot x_c + g e_3) =
+    f R e_3`, so along the unit start-to-goal direction ``u`` its acceleration is at most
+    :math:`a_+ = f_{max}/m - g u_z` forwards and :math:`a_- = f_{max}/m + g u_z` backwards.
+    A hanging start and goal have the CoM displaced by the load displacement ``D``; the
+    fastest 1-D rest-to-rest motion with those bounds takes
+    :math:`v (1/a_+ + 1/a_-)` with :math:`v = \\sqrt{2 D a_+ a_- / (a_+ + a_-)}`.
+    """
+    if vel[0] is not None or vel[-1] is not None:
+        return 0.0
+    d = pos[-1] - pos[0]
+    D = float(np.linalg.norm(d))
+    if D == 0.0:
+        return 0.0
+    u = d / D
+    veh = mission.vehicle
+    amax = lim.thrust_upper / veh.total_mass
+    ap, am = amax - veh.gravity * u[2], amax + veh.gravity * u[2]
+    v = math.sqrt(2 * D * ap * am / (ap + am))
+    return v * (1 / ap + 1 / am)
+
+
+# -------------------------------------------------------------------- guess ----------------
+
+def _fixed_duration(mission):
+    """The fixed duration (s) of ``mission``, or ``None`` when it is to be minimised."""
+    if mission.objective.mode == "fixed_time":
+        return float(mission.objective.duration)
+    return mission.waypoints[-1].time
+
+
+class _Problem:
+    """Everything about one mission and one structure needed for guesses and bounds."""
+
+    def __init__(self, mission, opts: PlanOptions, lim: ResolvedLimits, samples_per_span):
+        self.mission, self.opts, self.lim = mission, opts, lim
+        self.pos, self.vel, self.times = _waypoint_arrays(mission)
+        K = self.pos.shape[0]
+        nseg = K - 1
+        n_ctrl = 2 * N_XD + opts.ctrl_per_segment * nseg
+        lims = mission.limits
+        self.structure = Structure(
+            degree=opts.degree, n_ctrl=n_ctrl,
+            n_colloc=samples_per_span * (n_ctrl - opts.degree) + 1, n_interior=K - 2,
+            n_obstacles=lim.n_obstacles, has_rate=lims.max_body_rate is not None,
+            has_speed=lims.max_load_speed is not None,
+            smoothness_order=int(mission.objective.smoothness_order),
+            hessian="objective" if _fixed_duration(mission) is not None else "lbfgs")
+        self.knots = self.structure.knots
+        self.yaw = _yaw_values(mission)
+        self.fmap = FlatnessMap(mission.vehicle)
+
+    def with_samples(self, samples_per_span):
+        return _Problem(self.mission, self.opts, self.lim, samples_per_span)
+
+    # linear constraints A P = b(T) shared by the guess and the NLP
+    def equality_rows(self, tau_wp, T, extra=()):
+        d, kn = self.structure.degree, self.knots
+        rows, rhs = [], []
+        for i, tau in ((0, 0.0), (len(self.pos) - 1, 1.0)):
+            for k in range(N_XD):
+                rows.append(basis_matrix(kn, d, [tau], k)[0])
+                if k == 0:
+                    rhs.append(self.pos[i])
+                elif k == 1 and self.vel[i] is not None:
+                    rhs.append(self.vel[i] * T)
+                else:
+                    rhs.append(np.zeros(3))
+        for i in range(1, len(self.pos) - 1):
+            rows.append(basis_matrix(kn, d, [tau_wp[i]], 0)[0])
+            rhs.append(self.pos[i])
+            if self.vel[i] is not None:
+                rows.append(basis_matrix(kn, d, [tau_wp[i]], 1)[0])
+                rhs.append(self.vel[i] * T)
+        for tau, x in extra:
+            rows.append(basis_matrix(kn, d, [tau], 0)[0])
+            rhs.append(x)
+        A = np.array(rows)
+        A = A / np.linalg.norm(A, axis=1, keepdims=True)
+        b = np.array(rhs) / np.linalg.norm(np.array(rows), axis=1, keepdims=True)
+        return A, b
+
+    def min_snap(self, tau_wp, T, gram, extra=()):
+        """Unconstrained minimiser of the smoothness integral through the waypoints."""
+        A, b = self.equality_rows(tau_wp, T, extra)
+        G = gram / np.abs(gram).max()
+        n, m = G.shape[0], A.shape[0]
+        K = np.zeros((n + m, n + m))
+        K[:n, :n] = 2 * G + 1e-12 * np.eye(n)
+        K[:n, n:] = A.T
+        K[n:, :n] = A
+        rhs = np.vstack([np.zeros((n, 3)), b])
+        sol = np.linalg.lstsq(K, rhs, rcond=None)[0]
+        return sol[:n]
+
+    def evaluate(self, P, T, tau_wp, tau):
+        traj = self.trajectory(P, T, tau_wp)
+        return self.fmap.at(traj, np.asarray(tau) * T), traj
+
+    def trajectory(self, P, T, tau_wp):
+        return FlatTrajectory(duration=T, degree=self.structure.degree, knots=self.knots,
+                              control_points=P, yaw_breaks=tau_wp, yaw_values=self.yaw)
+
+    def detours(self, P, T, tau_wp, gram):
+        """Via points that route the initial guess around obstacles (sideways, horizontal)."""
+        lim = self.lim
+        extra = []
+        if not lim.n_obstacles:
+            return P, extra
+        tau = np.linspace(0, 1, 401)
+        for _ in range(3):
+            smp, _traj = self.evaluate(P, T, tau_wp, tau)
+            added = False
+            from .constraints import segment_distance
+            for k in range(lim.n_obstacles):
+                c, r = lim.obstacle_centers[k], lim.obstacle_clearance[k]
+                dist = segment_distance(c, smp["xQ"], smp["xL"])
+                j = int(np.argmin(dist))
+                if dist[j] >= r * 1.05:
+                    continue
+                x = smp["xL"][j]
+                tang = smp["vL"][j]
+                th = np.array([tang[0], tang[1], 0.0])
+                off = np.array([x[0] - c[0], x[1] - c[1], 0.0])
+                if np.linalg.norm(th) > 1e-9:
+                    th = th / np.linalg.norm(th)
+                    off = off - th * off.dot(th)
+                    side = np.cross([0.0, 0.0, 1.0], th)
+                else:
+                    side = np.array([0.0, 1.0, 0.0])
+                if np.linalg.norm(off) < 1e-3 * r:
+                    off = side
+                off = off / np.linalg.norm(off)
+                target = np.array([c[0], c[1], x[2]]) + off * (r * 1.3 + 0.1)
+                extra.append((float(tau[j]), target))
+                added = True
+            if not added:
+                break
+            P = self.min_snap(tau_wp, T, gram, extra)
+        return P, extra
+
+
+def _margins_ok(m: dict, tol: float) -> bool:
+    return all(v[0] >= -tol for v in m.values())
+
+
+def _guess_duration(prob: _Problem, gram, T_lo: float):
+    """Smallest duration on a 1.15 geometric grid whose min-snap guess meets every limit."""
+    veh = prob.mission.vehicle
+    lim = prob.lim
+    g = veh.gravity
+    amax = math.sqrt(max((lim.thrust_upper / veh.total_mass) ** 2 - g * g, 1e-6))
+    if lim.tilt_deg is not None:
+        amax = min(amax, g * math.tan(math.radians(lim.tilt_deg)))
+    amax *= 0.5
+    tau = np.linspace(0, 1, 201)
+    tau_wp = _allocation(prob.pos, [None] * len(prob.pos), None)
+    P = prob.min_snap(tau_wp, 1.0, gram)
+    acc_tau = np.abs(np.einsum("nc,cd->nd", basis_matrix(prob.knots, prob.structure.degree,
+                                                          tau, 2), P)).max()
+    T = max(math.sqrt(acc_tau / amax) if acc_tau > 0 else 1.0, T_lo, 0.2)
+    for _ in range(60):
+        P = prob.min_snap(tau_wp, T, gram)
+        P, _extra = prob.detours(P, T, tau_wp, gram)
+        smp, _ = prob.evaluate(P, T, tau_wp, tau)
+        m = check_samples(smp, lim)
+        m = {k: v for k, v in m.items() if not k.startswith("obstacle")}
+        if _margins_ok(m, 0.0):
+            return T, P, tau_wp
+        T *= 1.15
+    raise InfeasibleError(
+        "no smooth initial guess meets the limits even at a slow pace "
+        f"(T = {T:.3g} s); the limits are too tight for these waypoints",
+        worst_violation=worst_of(m))
+
+
+# ---------------------------------------------------------------------- NLP ----------------
+
+def _nlp_input(prob: _Problem, sv, P, T0, tau_wp, mode, fixed_s: bool, gram):
+    st = prob.structure
+    lim, opts = prob.lim, prob.opts
+    veh = prob.mission.vehicle
+    n, N = st.n_ctrl, st.n_colloc
+    b = opts.backoff
+    d, kn = st.degree, prob.knots
+    # boundary bounds (rows normalised exactly as in nlp._build)
+    lb, ub = [], []
+    for i, Bb in ((0, sv.B0), (len(prob.pos) - 1, sv.B1)):
+        for k in range(N_XD):
+            nr = np.linalg.norm(Bb[k])
+            if k == 0:
+                v = prob.pos[i] / nr
+            elif k == 1 and prob.vel[i] is not None:
+                v = prob.vel[i] / nr
+            else:
+                v = np.zeros(3)
+            lb.append(v)
+            ub.append(v)
+    nI = st.n_interior
+    Wpos = np.array([basis_matrix(kn, d, [tau_wp[i]], 0)[0] for i in range(1, nI + 1)])
+    Wvel = np.array([basis_matrix(kn, d, [tau_wp[i]], 1)[0] for i in range(1, nI + 1)])
+    if nI:
+        lb.append(prob.pos[1:-1].reshape(-1))
+        ub.append(prob.pos[1:-1].reshape(-1))
+        vl = np.array([np.full(3, -np.inf) if v is None else v for v in prob.vel[1:-1]])
+        vu = np.array([np.full(3, np.inf) if v is None else v for v in prob.vel[1:-1]])
+        lb.append(vl.reshape(-1))
+        ub.append(vu.reshape(-1))
+    # per-sample bounds, in the row order of Structure.con_names()
+    fh = veh.hover_thrust
+    wL = veh.load_mass * veh.gravity
+    clo, cup = [(lim.thrust_lower + b * lim.thrust_upper) / fh, (lim.tension_min + b * wL) / wL,
+                lim.cos_tilt + b, lim.cos_cable + b], \
+        [lim.thrust_upper * (1 - b) / fh, np.inf, np.inf, np.inf]
+    scales = np.ones(2 + max(st.n_obstacles, 1))
+    if st.has_rate:
+        clo.append(-np.inf)
+        cup.append((1 - opts.rate_backoff) ** 2)
+        scales[0] = lim.max_body_rate
+    if st.has_speed:
+        clo.append(-np.inf)
+        cup.append((1 - b) ** 2)
+        scales[1] = lim.max_load_speed
+    for k in range(st.n_obstacles):
+        clo.append((1 + b) ** 2)
+        cup.append(np.inf)
+        scales[2 + k] = lim.obstacle_clearance[k]
+    lb.append(np.tile(clo, N))
+    ub.append(np.tile(cup, N))
+    lbg, ubg = np.concatenate(lb), np.concatenate(ub)
+    assert lbg.size == sv.n_g, (lbg.size, sv.n_g)
+
+    quad = float(np.sum(P * (gram @ P)))
+    nu = 1.0 / max(quad, 1e-300)
+    if mode == "min_time":
+        weights = (1.0, 0.0, opts.smoothness_weight * nu)
+    else:
+        weights = (0.0, nu, 0.0)
+    x0 = np.concatenate([P.reshape(-1, order="F"), [1.0]])
+    lbx = np.full(sv.n_x, -np.inf)
+    ubx = np.full(sv.n_x, np.inf)
+    if fixed_s:
+        lbx[-1] = ubx[-1] = 1.0
+    else:
+        lbx[-1], ubx[-1] = 1e-2, 1e2
+    psi_tau = yaw_profile(tau_wp, prob.yaw, st.tau_colloc)
+    return NLPInput(veh=params_vector(veh), T0=T0, weights=weights, psi_tau=psi_tau,
+                    Wpos=Wpos.reshape(nI, n), Wvel=Wvel.reshape(nI, n),
+                    obs_centers=lim.obstacle_centers, scales=scales, lbg=lbg, ubg=ubg,
+                    lbx=lbx, ubx=ubx, x0=x0)
+
+
+def _dense_check(prob: _Problem, traj: FlatTrajectory):
+    T = traj.duration
+    n = max(int(math.ceil(T / prob.opts.dense_dt)), 2)
+    t = np.linspace(0.0, T, n + 1)
+    smp = prob.fmap.at(traj, t)
+    return check_samples(smp, prob.lim)
+
+
+def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
+    """Solve with refinement of the collocation grid until the dense check passes."""
+    opts = prob.opts
+    sps = opts.samples_per_span
+    P, s = P0, 1.0
+    gram_cache = {}
+    last = None
+    for refinement in range(opts.max_refinements + 1):
+        pr = prob if refinement == 0 else prob.with_samples(sps)
+        t0 = time.perf_counter()
+        sv, cached = get_solver(pr.structure, opts.print_level, opts.max_iter, opts.tol,
+                                progress is not None)
+        stats["setup_time_s"] += 0.0 if cached else time.perf_counter() - t0
+        gram = gram_cache.setdefault(pr.structure.smoothness_order, sv.gram)
+        inp = _nlp_input(pr, sv, P0, T0, tau_wp, mode, fixed_s, gram)
+        if refinement:
+            inp.x0 = np.concatenate([P.reshape(-1, order="F"), [s]])
+        res = solve_nlp(sv, inp, progress)
+        stats["iterations"] += res["iterations"]
+        stats["solve_time_s"] += res["solve_time_s"]
+        stats["refinements"] = refinement
+        x = res["x"]
+        n = pr.structure.n_ctrl
+        P, s = x[:3 * n].reshape(n, 3, order="F"), float(x[-1])
+        T = T0 / s
+        last = res
+        try:
+            traj = pr.trajectory(P, T, tau_wp)
+            margins = _dense_check(pr, traj)
+        except (ValueError, InvalidInputError):
+            traj, margins = None, {"nonfinite": (-math.inf, 0.0)}
+        if res["status"] not in _SUCCESS:
+            return None, margins, res
+        if _margins_ok(margins, opts.check_tol):
+            return traj, margins, res
+        sps *= 2
+    return None, margins, last
+
+
+def _fail(res, margins, mode, extra=""):
+    wv = worst_of(margins)
+    status = res["status"]
+    msg = (f"planning failed: Ipopt status {status} after {res['iterations']} iterations; "
+           f"worst violation {wv['constraint']} by {wv['amount']:.3g} (relative) "
+           f"at t = {wv['time']:.3f} s{extra}")
+    if status in _INFEASIBLE:
+        raise InfeasibleError(msg, status=status, worst_violation=wv)
+    if status in _SUCCESS:
+        raise SolverError(
+            f"planning failed: the dense check still finds {wv['constraint']} violated by "
+            f"{wv['amount']:.3g} (relative) at t = {wv['time']:.3f} s after refinements",
+            status=status, worst_violation=wv)
+    raise SolverError(msg, status=status, worst_violation=wv)
+
+
+def plan(mission, options: PlanOptions | None = None, *, progress=None) -> PlanResult:
+    """Plan a trajectory for ``mission`` (see :mod:`planner.api`)."""
+    from .mission import Mission
+
+    t_start = time.perf_counter()
+    if not isinstance(mission, Mission):
+        raise InvalidInputError(f"mission must be a planner.mission.Mission, got "
+                                f"{type(mission).__name__}")
+    if options is None:
+        extra = dict(getattr(mission, "planner_options", None) or {})
+        opts = PlanOptions().replace(**extra) if extra else PlanOptions()
+    else:
+        opts = options
+    if not isinstance(opts, PlanOptions):
+        raise InvalidInputError(f"options must be a PlanOptions, got {type(opts).__name__}")
+    if progress is not None and not callable(progress):
+        raise InvalidInputError("progress must be callable(iteration, objective, inf_pr)")
+    lim = resolve_limits(mission, opts)
+    prob = _Problem(mission, opts, lim, opts.samples_per_span)
+    pos, vel, times = prob.pos, prob.vel, prob.times
+    _prechecks(mission, lim, pos, vel)
+    mode = mission.objective.mode
+    stats = {"iterations": 0, "solve_time_s": 0.0, "setup_time_s": 0.0, "refinements": 0}
+    t0 = time.perf_counter()
+    sv0, cached = get_solver(prob.structure, opts.print_level, opts.max_iter, opts.tol,
+                             progress is not None)
+    stats["setup_time_s"] += 0.0 if cached else time.perf_counter() - t0
+    gram = sv0.gram
+    T_lo = _min_duration_bound(mission, lim, pos, vel)
+    fixed_T = mission.objective.duration if mode == "fixed_time" else times[-1]
+    if mode != "fixed_time" and fixed_T is not None:
+        mode_eff = "fixed_time"       # the goal's time fixes the duration
+    else:
+        mode_eff = mode
+    interior_times = any(t is not None for t in times[1:-1])
+
+    if mode_eff == "fixed_time":
+        T = float(fixed_T)
+        if T < T_lo:
+            raise InfeasibleError(
+                f"fixed duration {T:.4g} s is shorter than {T_lo:.4g} s, the least time the "
+                "thrust limit allows for this start-to-goal distance",
+                worst_violation={"constraint": "thrust_upper", "time": 0.0,
+                                 "amount": (T_lo - T) / T_lo})
+        tau_wp = _allocation(pos, times, T)
+        P = prob.min_snap(tau_wp, T, gram)
+        P, _ = prob.detours(P, T, tau_wp, gram)
+        traj, margins, res = _solve_allocation(prob, "fixed_time", T, P, tau_wp, True,
+                                               progress, stats)
+    elif not interior_times:
+        T, P, tau_wp = _guess_duration(prob, gram, T_lo)
+        T *= opts.duration_guess_factor
+        traj, margins, res = _solve_allocation(prob, "min_time", T, P, tau_wp, False,
+                                               progress, stats)
+    else:
+        traj, margins, res, tau_wp = _min_time_with_times(prob, gram, T_lo, times, progress,
+                                                          stats)
+    if traj is None:
+        _fail(res, margins, mode)
+    stats["nlp_objective"] = res["f"]
+    r = int(mission.objective.smoothness_order)
+    P, T = traj.control_points, traj.duration
+    stats["smoothness_integral"] = float(T ** (1 - 2 * r) * np.sum(P * (gram @ P)))
+    stats["objective"] = (float(T) if mode == "min_time" else stats["smoothness_integral"])
+    stats["dense_check_margins"] = {k: v[0] for k, v in margins.items()}
+    stats["total_time_s"] = time.perf_counter() - t_start
+    return PlanResult(success=True, status=res["status"],
+                      message=f"{mode} plan of {traj.duration:.4g} s "
+                              f"({stats['iterations']} Ipopt iterations)",
+                      stats=stats, duration=traj.duration, mission=mission, trajectory=traj,
+                      waypoint_times=tuple(float(v) * traj.duration for v in tau_wp),
+                      options=opts)
+
+
+def _min_time_with_times(prob, gram, T_lo, times, progress, stats):
+    """``min_time`` with fixed interior waypoint times: bisection on the total duration.
+
+    The allocation depends on ``T`` (anchors ``t_i / T``), so each candidate is a fixed-time
+    feasibility solve (minimum smoothness); the shortest feasible one on a 2 % bracket is kept.
+    """
+    t_last = max(t for t in times if t is not None)
+    T_guess, _, _ = _guess_duration(prob, gram, T_lo)
+    lo = max(T_lo, t_last * 1.001)
+    hi = max(T_guess, lo * 1.5)
+    best = None
+    for _ in range(40):
+        tau_wp = _allocation(prob.pos, times, hi)
+        P = prob.min_snap(tau_wp, hi, gram)
+        out = _solve_allocation(prob, "fixed_time", hi, P, tau_wp, True, progress, stats)
+        if out[0] is not None:
+            best = (*out, tau_wp)
+            break
+        lo, hi = hi, hi * 1.5
+    if best is None:
+        return (*out, tau_wp)
+    while hi / lo > 1.02:
+        mid = math.sqrt(lo * hi)
+        tau_wp = _allocation(prob.pos, times, mid)
+        P = prob.min_snap(tau_wp, mid, gram)
+        out = _solve_allocation(prob, "fixed_time", mid, P, tau_wp, True, progress, stats)
+        if out[0] is not None:
+            best, hi = (*out, tau_wp), mid
+        else:
+            lo = mid
+    return best

@@ -1,0 +1,152 @@
+r"""The planned flat-output trajectory: an exact spline representation (FlatReference).
+
+:class:`FlatTrajectory` holds the load-position B-spline in normalised time
+:math:`\tau = t/T` (control points in m), the duration ``T`` (s) and the yaw profile
+(breakpoints in :math:`\tau`, values in rad). It implements the ``FlatReference``
+protocol of ``ARCHITECTURE.md`` (``duration``, ``flat_derivatives(t)``) and serialises
+losslessly to a JSON-safe dict (floats written with ``repr`` round-trip exactly), so a
+trajectory rebuilt from a sidecar JSON reproduces every sample bit-for-bit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from dynamics.errors import TrajectoryFileError
+
+from .spline import basis_stack, yaw_profile
+
+__all__ = ["FlatTrajectory"]
+
+#: ``type`` tag written by :meth:`FlatTrajectory.to_dict`.
+TRAJECTORY_TYPE = "bspline_tau"
+
+
+def _ro(a) -> np.ndarray:
+    # C-contiguous copy: numpy's summation order (hence the last bit) can depend on the
+    # memory layout, and from_dict must reproduce every sample bit-for-bit
+    a = np.array(a, dtype=float, order="C", copy=True)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class FlatTrajectory:
+    r"""Load position :math:`x_L(t)` and yaw :math:`\psi(t)` on :math:`[0, T]`.
+
+    Parameters
+    ----------
+    duration : float
+        :math:`T` in s, > 0.
+    degree : int
+        B-spline degree (>= 7 so that :math:`x_L \in C^6`).
+    knots : ndarray, shape (n_ctrl + degree + 1,)
+        Clamped knot vector on [0, 1] (normalised time).
+    control_points : ndarray, shape (n_ctrl, 3)
+        Control points in m; :math:`x_L^{(k)}(t) = T^{-k} \sum_i P_i B_i^{(k)}(t/T)`.
+    yaw_breaks : ndarray, shape (K,)
+        Normalised times of the yaw breakpoints (0 first, 1 last).
+    yaw_values : ndarray, shape (K,)
+        Yaw in rad at the breakpoints (C^2 quintic-smoothstep profile between them,
+        :func:`planner.spline.yaw_profile`).
+    """
+
+    duration: float
+    degree: int
+    knots: np.ndarray
+    control_points: np.ndarray
+    yaw_breaks: np.ndarray
+    yaw_values: np.ndarray
+
+    def __post_init__(self) -> None:
+        T = float(self.duration)
+        if not (math.isfinite(T) and T > 0):
+            raise TrajectoryFileError(f"trajectory duration must be finite and > 0, got {T!r}")
+        object.__setattr__(self, "duration", T)
+        d = int(self.degree)
+        if d < 7:
+            raise TrajectoryFileError(f"spline degree must be >= 7 (C^6 load path), got {d}")
+        object.__setattr__(self, "degree", d)
+        k = _ro(self.knots)
+        P = _ro(self.control_points)
+        if P.ndim != 2 or P.shape[1] != 3 or k.ndim != 1 or k.size != P.shape[0] + d + 1:
+            raise TrajectoryFileError(
+                f"inconsistent spline: {k.size} knots, control points {P.shape}, degree {d}")
+        if np.any(np.diff(k) < 0) or k[0] != 0.0 or k[-1] != 1.0:
+            raise TrajectoryFileError("spline knots must be non-decreasing from 0 to 1")
+        yb, yv = _ro(self.yaw_breaks), _ro(self.yaw_values)
+        if yb.ndim != 1 or yb.shape != yv.shape or yb.size < 1:
+            raise TrajectoryFileError("yaw_breaks and yaw_values must be equal-length lists")
+        if not (np.all(np.isfinite(P)) and np.all(np.isfinite(yv))):
+            raise TrajectoryFileError("trajectory contains non-finite numbers")
+        object.__setattr__(self, "knots", k)
+        object.__setattr__(self, "control_points", P)
+        object.__setattr__(self, "yaw_breaks", yb)
+        object.__setattr__(self, "yaw_values", yv)
+
+    # ------------------------------------------------------------ FlatReference ---------
+    def flat_derivatives(self, t) -> tuple[np.ndarray, np.ndarray]:
+        """Flat outputs and derivatives at times ``t`` (s; clipped to [0, duration]).
+
+        Returns
+        -------
+        xL_derivs : ndarray, shape (N, 3, 7)
+            ``[:, :, k]`` is :math:`x_L^{(k)}` in m/s^k.
+        psi_derivs : ndarray, shape (N, 3)
+            :math:`(\\psi, \\dot\\psi, \\ddot\\psi)`.
+        """
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        T = self.duration
+        tau = np.clip(t / T, 0.0, 1.0)
+        S = basis_stack(self.knots, self.degree, tau, 7)             # (7, N, n)
+        X = np.einsum("knc,cd->ndk", S, self.control_points)          # tau-derivatives
+        X = X * (T ** -np.arange(7.0))[None, None, :]
+        Y = yaw_profile(self.yaw_breaks, self.yaw_values, tau)
+        Y = Y * (T ** -np.arange(3.0))[None, :]
+        return X, Y
+
+    def sample(self, t, params) -> dict:
+        """Every flatness-map output at times ``t`` for vehicle ``params`` (VehicleParams).
+
+        Keys as :meth:`dynamics.flatness.FlatnessMap.evaluate` plus ``t`` and ``psi``.
+        """
+        from dynamics.flatness import FlatnessMap
+
+        return FlatnessMap(params).at(self, t)
+
+    # ------------------------------------------------------------ serialisation ---------
+    def to_dict(self) -> dict:
+        """JSON-safe lossless dict (plain Python floats; ``json`` writes them with repr)."""
+        return {"type": TRAJECTORY_TYPE,
+                "duration": float(self.duration),
+                "degree": int(self.degree),
+                "knots": [float(v) for v in self.knots],
+                "control_points": [[float(v) for v in row] for row in self.control_points],
+                "yaw_breaks": [float(v) for v in self.yaw_breaks],
+                "yaw_values": [float(v) for v in self.yaw_values]}
+
+    @classmethod
+    def from_dict(cls, d) -> "FlatTrajectory":
+        """Inverse of :meth:`to_dict`; raises ``TrajectoryFileError`` on malformed input."""
+        if not isinstance(d, dict):
+            raise TrajectoryFileError(f"trajectory must be a JSON object, got {type(d).__name__}")
+        if d.get("type", TRAJECTORY_TYPE) != TRAJECTORY_TYPE:
+            raise TrajectoryFileError(
+                f"unknown trajectory type {d.get('type')!r}; allowed: {TRAJECTORY_TYPE}")
+        keys = ("duration", "degree", "knots", "control_points", "yaw_breaks", "yaw_values")
+        missing = [k for k in keys if k not in d]
+        if missing:
+            raise TrajectoryFileError(f"trajectory is missing key {missing[0]!r}")
+        try:
+            return cls(duration=float(d["duration"]), degree=int(d["degree"]),
+                       knots=np.array(d["knots"], dtype=float),
+                       control_points=np.array(d["control_points"], dtype=float),
+                       yaw_breaks=np.array(d["yaw_breaks"], dtype=float),
+                       yaw_values=np.array(d["yaw_values"], dtype=float))
+        except (TypeError, ValueError) as exc:
+            if isinstance(exc, TrajectoryFileError):
+                raise
+            raise TrajectoryFileError(f"malformed trajectory: {exc}") from None
