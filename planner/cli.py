@@ -159,6 +159,9 @@ def _exit_on_interrupt() -> Iterator[None]:
         os._exit(EXIT_INTERRUPTED)
 
     try:
+        if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+            yield  # started with SIGINT ignored (nohup, background job): keep it so
+            return
         previous = signal.signal(signal.SIGINT, handler)
     except ValueError:  # not the main thread: keep the default behaviour
         yield

@@ -44,16 +44,21 @@ Objectives
 ``min_time``
     :math:`\min\ \sum_s T_s + w\,\int_0^T (\dot f/s_f)^2 + |\dot M/s_M|^2\,dt / T_0` with a small
     ``regularization`` weight ``w`` (default 1e-4) that only removes the singular arcs of the
-    linear-in-input problem; the duration is within ~w of the true minimum time.
+    linear-in-input problem.  The min-time optimum has bang-bang-like arcs, so the collocated
+    duration depends on the mesh far more than on ``w``: on the ``rest_to_rest`` example it is
+    2.035 s at 12, 1.800 s at 24, 1.721 s at 48 and 1.706 s at 96 intervals (measured; see
+    ``benchmarks`` "mesh study"), against 2.029 s for the flat spline planner, whose duration is
+    bounded by its spline space rather than by the physics.
 ``fixed_time``
     :math:`\min\ \int_0^T (\dot f/s_f)^2 + |\dot M/s_M|^2\,dt` with :math:`\sum_s T_s = T`.
     The flat planner minimises :math:`\int |x_L^{(4)}|^2 dt` (snap).  In full-state terms the
     thrust vector :math:`f R e_3` is affine in the load snap (eqs. 6, 8: ``f R e3 =
-    (m_Q+m_L)(a_L + g e3) - m_Q l q''``), so ``f'`` and ``Omega`` correspond to the 5th and ``M``
-    to the 6th derivative of ``x_L``; penalising the input rates is therefore a *smoother*
-    (higher-order) objective than snap, chosen because it keeps every output column continuous
-    and is quadratic in the NLP variables.  The two methods therefore do not produce the same
-    fixed-time trajectory (only the same constraints); the benchmark compares their solve times.
+    (m_Q+m_L)(a_L + g e3) - m_Q l q''`` with ``q''`` containing ``x_L^(4)``), so ``f`` is a
+    4th-derivative quantity, ``f'`` and ``Omega`` 5th, ``M`` 6th and ``M'`` 7th; penalising the
+    input rates is therefore a *smoother* (higher-order) objective than snap, chosen because it
+    keeps every output column continuous and is quadratic in the NLP variables.  The two
+    methods therefore do not produce the same fixed-time trajectory (only the same
+    constraints); the benchmark compares their solve times.
 
 The scales are :math:`s_f = (m_Q+m_L) g/\tau` and :math:`s_M = 10\,J_{max} g/l/\tau` with the
 pendulum time :math:`\tau = \sqrt{l/g}`.
@@ -65,8 +70,10 @@ Exactly the flat planner's list (:mod:`planner.constraints`): thrust inside
 q . f R e3) >= tension_min`` (eq. 6; the flat planner's taut margin when the mission sets 0), body
 rate, tilt, cable angle and load speed limits (with the same defaults), and every obstacle sphere
 (+ margin) clear of the whole cable segment from ``x_Q = x_L - l q`` to ``x_L``.  They are imposed
-at every mesh node and collocation point, tightened by the same relative ``backoff``, and checked
-after the solve on a dense uniform grid with :func:`planner.constraints.check_samples`.
+at every mesh node, collocation point and midpoint between consecutive points (interpolated),
+tightened by the same relative ``backoff``, and checked after the solve on a dense uniform grid
+with :func:`planner.constraints.check_samples`; when that check fails the mesh is doubled and the
+NLP solved again from the previous solution (``max_refinements``).
 
 Output
 ------
@@ -140,7 +147,10 @@ class CollocationOptions:
     max_iter : int
         Ipopt ``max_iter``, default 1000.
     max_cpu_time, max_wall_time : float or None
-        Ipopt time limits (s); ``None`` = no limit.
+        Ipopt time limits (s) for the whole call: the time of earlier refinement levels and
+        of assembling the current level's expressions is deducted from each Ipopt run's limit
+        (casadi's ``nlpsol`` derivative generation, which happens after the limit is fixed,
+        is not); ``None`` = no limit.
     print_level : int
         Ipopt ``print_level`` (0..12), default 0.
     linear_solver : str
@@ -187,17 +197,22 @@ class CollocationOptions:
             v = getattr(self, name)
             _check(float(v).is_integer(), f"option {name} must be an integer, got {v!r}")
             object.__setattr__(self, name, int(v))
-        _check(2 <= self.intervals_per_segment <= 400,
-               f"option intervals_per_segment must be in 2..400, got {self.intervals_per_segment}")
+        _check(4 <= self.intervals_per_segment <= 400,
+               f"option intervals_per_segment must be in 4..400, got {self.intervals_per_segment}")
         _check(1 <= self.degree <= 6, f"option degree must be in 1..6, got {self.degree}")
         _check(0 <= self.regularization <= 1,
                f"option regularization must be in [0, 1], got {self.regularization}")
-        _check(0 < self.sample_dt <= 1.0, f"option sample_dt must be in (0, 1] s, got {self.sample_dt}")
-        _check(0 < self.dense_dt <= 0.01, f"option dense_dt must be in (0, 0.01] s, got {self.dense_dt}")
-        _check(0 < self.check_tol < 0.1, f"option check_tol must be in (0, 0.1), got {self.check_tol}")
-        _check(0 <= self.backoff < 0.05, f"option backoff must be in [0, 0.05), got {self.backoff}")
+        _check(0 < self.sample_dt <= 1.0,
+               f"option sample_dt must be in (0, 1] s, got {self.sample_dt}")
+        _check(0 < self.dense_dt <= 0.01,
+               f"option dense_dt must be in (0, 0.01] s, got {self.dense_dt}")
+        _check(0 < self.check_tol < 0.1,
+               f"option check_tol must be in (0, 0.1), got {self.check_tol}")
+        _check(0 <= self.backoff < 0.05,
+               f"option backoff must be in [0, 0.05), got {self.backoff}")
         _check(0 < self.tol < 1e-2, f"option tol must be in (0, 1e-2), got {self.tol}")
-        _check(1 <= self.max_iter <= 100000, f"option max_iter must be in 1..100000, got {self.max_iter}")
+        _check(1 <= self.max_iter <= 100000,
+               f"option max_iter must be in 1..100000, got {self.max_iter}")
         _check(0 <= self.print_level <= 12,
                f"option print_level must be in 0..12, got {self.print_level}")
         for name in ("max_cpu_time", "max_wall_time"):
@@ -252,6 +267,35 @@ def _quat_to_rot_np(qt: np.ndarray) -> np.ndarray:
     R[:, 2, 1] = 2 * (y * z + w * x)
     R[:, 2, 2] = w * w - x * x - y * y + z * z
     return R / n[:, None, None]
+
+
+def _rot_to_quat_np(R: np.ndarray) -> np.ndarray:
+    """Unit quaternions ``(N, 4)`` of rotations ``(N, 3, 3)`` (Shepperd), sign-continuous in N."""
+    R = np.asarray(R, dtype=float)
+    n = R.shape[0]
+    out = np.empty((n, 4))
+    tr = np.trace(R, axis1=1, axis2=2)
+    cand = np.stack([tr, R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]], axis=1)
+    k = np.argmax(cand, axis=1)
+    for i in range(n):
+        r = R[i]
+        if k[i] == 0:
+            w = 0.5 * math.sqrt(max(1.0 + tr[i], 0.0))
+            out[i] = [w, (r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w),
+                      (r[1, 0] - r[0, 1]) / (4 * w)]
+        else:
+            a = k[i] - 1
+            b, c = (a + 1) % 3, (a + 2) % 3
+            x = 0.5 * math.sqrt(max(1.0 + r[a, a] - r[b, b] - r[c, c], 0.0))
+            v = np.empty(4)
+            v[0] = (r[c, b] - r[b, c]) / (4 * x)
+            v[1 + a] = x
+            v[1 + b] = (r[b, a] + r[a, b]) / (4 * x)
+            v[1 + c] = (r[c, a] + r[a, c]) / (4 * x)
+            out[i] = v
+        if i and np.dot(out[i], out[i - 1]) < 0:
+            out[i] = -out[i]
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
 def _row_major(R):
@@ -400,6 +444,14 @@ class CollocationResult:
         Mesh node times (s).
     values : ndarray (N, d+1, 23)
         Per interval the state at ``tau = 0`` and at the ``d`` collocation points.
+    degree : int
+        Collocation degree ``d``.
+    sample_dt : float
+        Default step (s) of :meth:`samples`.
+    limits_dict : dict
+        The mission's limits as echoed in the sidecar.
+    waypoint_times : tuple of float
+        When the load passes each waypoint (s).
     """
 
     success: bool
@@ -413,6 +465,7 @@ class CollocationResult:
     degree: int
     sample_dt: float = 0.01
     limits_dict: dict = field(default_factory=dict)
+    waypoint_times: tuple = field(default_factory=tuple)
 
     # ------------------------------------------------------------ evaluation ------------
     def state(self, t) -> np.ndarray:
@@ -460,7 +513,7 @@ class CollocationResult:
         return self.sample(self.sample_times(dt))
 
     def sample_times(self, dt: Optional[float] = None) -> np.ndarray:
-        """Uniform grid ``0..duration`` with step <= ``dt`` (default ``sample_dt``), as PlanResult."""
+        """Uniform grid ``0..duration`` with step <= ``dt`` (default ``sample_dt``)."""
         dt = self.sample_dt if dt is None else dt
         if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not (
                 math.isfinite(dt) and dt > 0):
@@ -471,7 +524,10 @@ class CollocationResult:
     def sidecar(self) -> dict:
         """Sidecar JSON dict (spec ``interfaces.md``) with ``"method": "collocation"``."""
         st = self.stats
-        return {"vehicle": self.mission.vehicle.to_dict(),
+        m = self.mission
+        obj = m.objective
+        return {"name": m.name,
+                "vehicle": m.vehicle.to_dict(),
                 "limits": dict(self.limits_dict),
                 "duration": float(self.duration),
                 "solver": {"status": self.status, "success": bool(self.success),
@@ -481,12 +537,17 @@ class CollocationResult:
                            "objective": float(st.get("objective", float("nan"))),
                            "method": "collocation"},
                 "method": "collocation",
+                "objective": {"mode": obj.mode,
+                              "duration": None if obj.duration is None else float(obj.duration)},
+                "waypoints": [{"position": [float(v) for v in np.asarray(w.position).reshape(3)],
+                               "time": float(t)}
+                              for w, t in zip(m.waypoints, self.waypoint_times, strict=True)],
                 "collocation": {"degree": self.degree, "scheme": "legendre",
                                 "intervals": int(self.values.shape[0]),
                                 "mesh_t": [float(v) for v in self.mesh_t]}}
 
     def to_csv(self, path, dt: Optional[float] = None):
-        """Write ``path`` (CSV) and its sidecar JSON (:func:`planner.csvio.write_trajectory_files`)."""
+        """Write ``path`` (CSV) and its sidecar JSON (``planner.csvio.write_trajectory_files``)."""
         from planner.csvio import write_trajectory_files
 
         return write_trajectory_files(path, self.samples(dt), self.sidecar())
@@ -660,6 +721,28 @@ def _initial_guess(ctx: _Context):
     return Tg, guess
 
 
+def _guess_from_plan(plan) -> tuple:
+    """Segment durations and state function from a solved plan (``sample(t)``, ``waypoint_times``).
+
+    Any result with the ``PlanResult`` surface works (the flat planner's or a collocation
+    result): the full state is read off its exact samples (``R`` converted to a quaternion).
+    """
+    wt = np.asarray(plan.waypoint_times, dtype=float)
+    Tg = np.maximum(np.diff(wt), 1e-3)
+
+    def guess(t):
+        t = np.clip(np.asarray(t, dtype=float), 0.0, plan.duration)
+        s = plan.sample(t)
+        y = np.zeros((t.size, NX))
+        y[:, I_XL], y[:, I_VL] = s["xL"], s["vL"]
+        y[:, I_Q], y[:, I_W] = s["q"], s["omega"]
+        y[:, I_QUAT] = _rot_to_quat_np(s["R"])
+        y[:, I_OM], y[:, I_F], y[:, I_M] = s["Omega"], s["f"], s["M"]
+        return y
+
+    return Tg, guess
+
+
 def _detour(x: np.ndarray, direction: np.ndarray, ctx: _Context) -> np.ndarray:
     """Initial-guess load positions pushed sideways around the obstacles.
 
@@ -693,8 +776,13 @@ def _detour(x: np.ndarray, direction: np.ndarray, ctx: _Context) -> np.ndarray:
     return x
 
 
-def _solve_level(ctx: _Context, n: int, Tg: np.ndarray, guess, progress) -> dict:
-    """Build and solve the NLP with ``n`` intervals per segment; returns a dict of numbers."""
+def _solve_level(ctx: _Context, n: int, Tg: np.ndarray, guess, progress,
+                 spent: float = 0.0) -> dict:
+    """Build and solve the NLP with ``n`` intervals per segment; returns a dict of numbers.
+
+    ``spent`` (s) is the time already used by earlier refinement levels: the Ipopt time limits
+    apply to the whole :func:`plan_collocation` call.
+    """
     t_setup0 = time.perf_counter()
     opts, lim, S, Sv = ctx.opts, ctx.lim, ctx.S, ctx.Sv
     wps = ctx.mission.waypoints
@@ -857,10 +945,11 @@ def _solve_level(ctx: _Context, n: int, Tg: np.ndarray, guess, progress) -> dict
     ipopt = {"tol": opts.tol, "max_iter": opts.max_iter, "print_level": opts.print_level,
              "linear_solver": opts.linear_solver, "mumps_scaling": 0,
              "mumps_pivot_order": 0, "sb": "yes", "mu_strategy": "adaptive"}
+    spent += time.perf_counter() - t_setup0
     if opts.max_cpu_time is not None:
-        ipopt["max_cpu_time"] = float(opts.max_cpu_time)
+        ipopt["max_cpu_time"] = max(float(opts.max_cpu_time) - spent, 1e-3)
     if opts.max_wall_time is not None:
-        ipopt["max_wall_time"] = float(opts.max_wall_time)
+        ipopt["max_wall_time"] = max(float(opts.max_wall_time) - spent, 1e-3)
     nlp_opts = {"ipopt": ipopt, "print_time": False, "expand": opts.expand,
                 "error_on_fail": False}
     cb = None
@@ -940,7 +1029,7 @@ def _prechecks(mission, lim) -> None:
 
 def plan_collocation(mission, options: Optional[CollocationOptions] = None, *,
                      progress: Optional[Callable[[int, float, float], None]] = None,
-                     plan_options=None) -> CollocationResult:
+                     plan_options=None, initial_guess=None) -> CollocationResult:
     """Plan ``mission`` by full-state direct collocation (eqs. 5-10, see the module doc).
 
     Parameters
@@ -952,6 +1041,9 @@ def plan_collocation(mission, options: Optional[CollocationOptions] = None, *,
     plan_options : planner.options.PlanOptions, optional
         Source of the default safety limits and obstacle margin (the flat planner's defaults
         when omitted), so both methods enforce identical constraints.
+    initial_guess : PlanResult or CollocationResult, optional
+        Start from this solved plan of the same mission (its exact samples and waypoint times)
+        instead of the built-in guess: e.g. polish a flat plan by full-state collocation.
 
     Returns
     -------
@@ -988,12 +1080,20 @@ def plan_collocation(mission, options: Optional[CollocationOptions] = None, *,
     lim = resolve_limits(mission, popts)
     _prechecks(mission, lim)
     ctx = _context(mission, opts, lim)
-    Tg, guess = _initial_guess(ctx)
+    if initial_guess is None:
+        Tg, guess = _initial_guess(ctx)
+    else:
+        if not (callable(getattr(initial_guess, "sample", None))
+                and len(getattr(initial_guess, "waypoint_times", ())) == len(mission.waypoints)):
+            raise InvalidInputError(
+                "initial_guess must be a solved plan of this mission (sample(t) and one "
+                f"waypoint time per waypoint), got {type(initial_guess).__name__}")
+        Tg, guess = _guess_from_plan(initial_guess)
     n = opts.intervals_per_segment
     stats = {"method": "collocation", "iterations": 0, "solve_time_s": 0.0,
              "setup_time_s": 0.0, "refinements": 0}
     for level in range(opts.max_refinements + 1):
-        out = _solve_level(ctx, n, Tg, guess, progress)
+        out = _solve_level(ctx, n, Tg, guess, progress, time.perf_counter() - t_start)
         stats["iterations"] += out["iterations"]
         stats["solve_time_s"] += out["solve_time_s"]
         stats["setup_time_s"] += out["setup_time_s"]
@@ -1010,7 +1110,9 @@ def plan_collocation(mission, options: Optional[CollocationOptions] = None, *,
         res = CollocationResult(success=False, status=out["status"], message="", stats=stats,
                                 duration=float(out["mesh_t"][-1]), mission=mission,
                                 mesh_t=out["mesh_t"], values=out["values"], degree=opts.degree,
-                                sample_dt=opts.sample_dt, limits_dict=mission.limits.to_dict())
+                                sample_dt=opts.sample_dt, limits_dict=mission.limits.to_dict(),
+                                waypoint_times=tuple(float(v) for v in np.concatenate(
+                                    [[0.0], np.cumsum(out["Tseg"])])))
         margins = check_samples(res.samples(opts.dense_dt), lim)
         worst = worst_of(margins)
         stats["max_violation"] = float(worst["amount"])

@@ -13,7 +13,7 @@ which is what the flatness map of paper Section III needs (the moment M uses
 :math:`x_L^{(6)}`). With a clamped knot vector the k-th derivative at
 :math:`\tau = 0` (resp. 1) depends only on the first (last) ``k + 1`` control points.
 
-Everything here is plain numpy/scipy and deterministic: the same floats in give the same
+Everything here is plain numpy and deterministic: the same floats in give the same
 floats out (the trajectory sidecar relies on it to reproduce samples bit-for-bit).
 """
 
@@ -22,7 +22,6 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
-from scipy.interpolate import BSpline
 
 __all__ = ["clamped_uniform_knots", "basis_matrix", "basis_stack", "derivative_gram",
            "bspline_eval", "yaw_profile"]
@@ -62,10 +61,51 @@ def basis_matrix(knots: np.ndarray, degree: int, tau, deriv: int = 0) -> np.ndar
     tau = np.clip(np.atleast_1d(np.asarray(tau, dtype=float)), 0.0, 1.0)
     if deriv > degree:
         return np.zeros((tau.size, n))
-    spl = BSpline(knots, np.eye(n), degree, extrapolate=False)
-    out = spl(tau, nu=deriv)
-    # at tau = 1 exactly scipy's half-open spans still evaluate correctly for clamped knots
-    return np.ascontiguousarray(np.nan_to_num(out, nan=0.0))
+    return np.ascontiguousarray(_basis_derivative(knots, degree, tau, deriv))
+
+
+def _safe_div(num: np.ndarray, den: np.ndarray) -> np.ndarray:
+    """``num / den`` with the B-spline convention 0/0 = 0 (den == 0 only on repeated knots)."""
+    out = np.zeros(np.broadcast(num, den).shape)
+    nz = np.broadcast_to(den != 0.0, out.shape)
+    np.divide(num, np.broadcast_to(den, out.shape), out=out, where=nz)
+    return out
+
+
+def _basis_of_degree(knots: np.ndarray, p: int, tau: np.ndarray) -> np.ndarray:
+    """Cox-de Boor: ``B[j, i] = B_{i,p}(tau_j)``, shape (N, knots.size - p - 1).
+
+    Spans are half-open ``[t_i, t_{i+1})`` except the last non-empty span, which also
+    holds its right end (so ``tau = 1`` evaluates the clamped end correctly).
+    """
+    t = knots
+    N = tau.size
+    B = ((t[None, :-1] <= tau[:, None]) & (tau[:, None] < t[None, 1:])).astype(float)
+    last = np.nonzero(t[:-1] < t[1:])[0][-1]
+    B[tau >= t[last + 1], :] = 0.0
+    B[tau >= t[last + 1], last] = 1.0
+    for q in range(1, p + 1):
+        m = t.size - q - 1
+        i = np.arange(m)
+        left = _safe_div(tau[:, None] - t[None, i], (t[i + q] - t[i])[None, :]) * B[:, :m]
+        right = _safe_div(t[None, i + q + 1] - tau[:, None],
+                          (t[i + q + 1] - t[i + 1])[None, :]) * B[:, 1:m + 1]
+        B = left + right
+    assert B.shape == (N, t.size - p - 1)
+    return B
+
+
+def _basis_derivative(knots: np.ndarray, p: int, tau: np.ndarray, k: int) -> np.ndarray:
+    """``k``-th derivative of the degree-``p`` basis by the derivative recursion
+    :math:`B'_{i,p} = p\,[B_{i,p-1}/(t_{i+p}-t_i) - B_{i+1,p-1}/(t_{i+p+1}-t_{i+1})]`."""
+    if k == 0:
+        return _basis_of_degree(knots, p, tau)
+    lower = _basis_derivative(knots, p - 1, tau, k - 1)
+    t = knots
+    m = t.size - p - 1
+    i = np.arange(m)
+    return p * (_safe_div(lower[:, :m], (t[i + p] - t[i])[None, :])
+                - _safe_div(lower[:, 1:m + 1], (t[i + p + 1] - t[i + 1])[None, :]))
 
 
 def basis_stack(knots: np.ndarray, degree: int, tau, n_derivs: int = 7) -> np.ndarray:

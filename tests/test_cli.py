@@ -325,8 +325,14 @@ def test_ctrl_c_during_solve_exits_130_without_files(tmp_path):
     import signal
     import time
 
-    proc = subprocess.Popen(_slung_cmd() + ["plan", "--example", "aggressive", "-o",
-                                            str(tmp_path / "a.csv")],
+    # As from a terminal: SIGINT unblocked and default-handled in the child, whatever the
+    # test runner's own signal mask / dispositions are (both are inherited through exec).
+    cmd = _slung_cmd() + ["plan", "--example", "aggressive", "-o", str(tmp_path / "a.csv")]
+    launcher = ("import os, signal, sys; "
+                "signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT]); "
+                "signal.signal(signal.SIGINT, signal.SIG_DFL); "
+                "os.execv(sys.argv[1], sys.argv[1:])")
+    proc = subprocess.Popen([sys.executable, "-c", launcher] + cmd,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             cwd=tmp_path)
     try:
@@ -352,6 +358,6 @@ def test_ctrl_c_during_solve_exits_130_without_files(tmp_path):
         proc.stdout.close()
         proc.stderr.close()
     assert rc == 130
-    assert elapsed < 10.0  # not after the solve (~1 min for this example)
+    assert elapsed < 10.0  # at once, not after the solve
     assert rest.strip().splitlines()[-1] == "slung: error: interrupted"
     assert list(tmp_path.iterdir()) == []

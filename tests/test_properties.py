@@ -43,11 +43,16 @@ def _log(outcome: str, mission, extra: str = "") -> None:
 # Limits: the planner promises every constraint within check_tol (1e-3) of its scale on
 # its dense grid; we sample a different, finer grid, so allow 2e-3 of the scale.
 LIMIT_TOL = 2e-3
-# Central differences with step H on C^6 splines: truncation error H^2/6 |x'''|; the
-# third derivatives of the aggressive plans are at most ~1e4 (SI) -> 2e-5 absolute.
-# Roundoff: eps |x| / H ~ 1e-12 / 1e-4 = 1e-8. Relative tolerance 1e-4 of each
-# equation's scale covers both with a margin.
-H = 1e-4
+# Central differences with step H.  The load path is a degree-7 spline, C^6 at its
+# knots, so Omega (a function of x_L up to the 5th derivative) is only C^1: its second
+# derivative jumps at a knot by up to D ~ 1e5 rad/s^3 in aggressive plans, and the
+# central difference there is off by up to H D / 4 (linear in H; measured on a random
+# mission: 3.0, 0.3, 0.03 rad/s^2 for H = 1e-4, 1e-5, 1e-6).  Smooth signals err by
+# H^2/6 |f'''| (negligible) and roundoff by ~1e-13 |f| / H.  H = 1e-6 balances the two:
+# a kink error of J * 0.03 rad/s^2 ~ 1e-4 N m and ~1e-5 in dR/dt, well inside
+# DYN_TOL = 1e-4 of each equation's scale (the Euler scale is ~10 N m when such kinks
+# occur, i.e. for |dOmega/dt| ~ 3e3 rad/s^2).
+H = 1e-6
 DYN_TOL = 1e-4
 
 
@@ -81,9 +86,9 @@ def missions(draw):
     pts = [[0.0, 0.0, 0.0]]
     for _ in range(n - 1):
         step = [draw(fl(-2.5, 2.5)), draw(fl(-2.5, 2.5)), draw(fl(-1.0, 1.0))]
+        if np.linalg.norm(step) < 0.3:
+            step[0] += 0.5  # keep consecutive waypoints >= 0.2 m apart
         pts.append([p + s for p, s in zip(pts[-1], step)])
-    if min(np.linalg.norm(np.subtract(a, b)) for a, b in zip(pts[1:], pts[:-1])) < 0.3:
-        pts[-1][0] += 0.5  # keep consecutive waypoints apart
     mode = draw(st.sampled_from(["min_time", "min_time", "fixed_time"]))
     objective = {"mode": mode}
     if mode == "fixed_time":

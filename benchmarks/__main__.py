@@ -1,0 +1,38 @@
+"""``python -m benchmarks [--quick] [--repeats N] [--out DIR]`` (see ``benchmarks/README.md``)."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+# before casadi is imported anywhere: single-threaded linear algebra (see benchmarks.cli)
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+
+def main(argv=None) -> int:
+    """Entry point; typed errors become one line on stderr (exit 3 input, 4 solver)."""
+    import argparse
+
+    from benchmarks.cli import _add_arguments, run
+    from dynamics.errors import InvalidInputError, SlungError
+
+    parser = argparse.ArgumentParser(prog="python -m benchmarks",
+                                     description="slung benchmarks (flat vs collocation)")
+    _add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return run(args)
+    except InvalidInputError as exc:
+        print(f"python -m benchmarks: error: {exc}", file=sys.stderr)
+        return 3
+    except SlungError as exc:
+        print(f"python -m benchmarks: error: {exc}", file=sys.stderr)
+        return 4
+    except KeyboardInterrupt:
+        print("python -m benchmarks: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
