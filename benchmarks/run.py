@@ -62,7 +62,7 @@ class BenchOptions:
     colloc_time_limit : float
         Ipopt ``max_cpu_time``/``max_wall_time`` (s) of every collocation call, default 60.
     colloc_single_run_after : float
-        A collocation case whose first run takes longer than this (s) is not repeated.
+        A case whose first run takes longer than this (s) is not repeated (either method).
     sim_seconds : float
         Simulated time (s) of the closed-loop simulation benchmark, default 5 (quick 1).
     flatness_samples : int
@@ -199,6 +199,9 @@ def _run_once(method: str, mission, opts: BenchOptions) -> dict:
         err = None
     except (SolverError, InfeasibleError) as exc:
         res, err = None, exc
+    except Exception as exc:  # a planner bug must not abort the other cases: record it
+        res, err = None, exc
+        exc.status = f"error ({type(exc).__name__})"
     total, cpu = time.perf_counter() - w0, time.process_time() - c0
     if res is not None:
         st = res.stats
@@ -214,7 +217,7 @@ def _run_once(method: str, mission, opts: BenchOptions) -> dict:
             "message": str(err).splitlines()[0] if str(err) else type(err).__name__,
             "setup_s": float(st.get("setup_time_s", math.nan)),
             "solve_s": float(st.get("solve_time_s", math.nan)),
-            "iterations": int(st.get("iterations", 0)) if st else 0,
+            "iterations": int(st["iterations"]) if "iterations" in st else math.nan,
             "duration_s": math.nan, "max_violation": math.nan, "worst_constraint": "",
             "total_s": total, "cpu_s": cpu}
 
@@ -235,12 +238,12 @@ def run_method(method: str, case: Case, opts: BenchOptions, progress=None) -> Me
         r = _run_once(method, case.mission, opts)
         fig.per_run.append(r)
         _log(progress, f"[bench] {case.name:<14s} {method:<11s} run {k + 1}/{opts.repeats}: "
-                       f"{r['status']}, {r['total_s']:.3f} s, {r['iterations']} it"
+                       f"{r['status']}, {r['total_s']:.3f} s, {_fmt(r['iterations'], '.0f')} it"
                        + (f", T = {r['duration_s']:.4f} s" if r["ok"] else ""))
         if r["status"] in _TIMEOUT_STATUSES:
             fig.timed_out = True
             break
-        if method == "collocation" and r["total_s"] > opts.colloc_single_run_after:
+        if r["total_s"] > opts.colloc_single_run_after:
             break
     runs = fig.per_run
     ok = [r for r in runs if r["ok"]]
@@ -313,7 +316,8 @@ def machine_reference(repeats: int = 3) -> float:
 def sim_speed(sim_seconds: float, progress=None) -> dict:
     """Closed-loop simulation speed at 1 kHz: simulated seconds per wall-clock second.
 
-    Tracks the flat planner's rest-to-rest plan (held at the goal after its end) with the
+    Tracks the paper's load circle (eq. 46, :class:`dynamics.references.CircularLoadTrajectory`,
+    reference vehicle; independent of the planners) from its exact initial state with the
     geometric :class:`controllers.HybridController` (eqs. 21, 25-32, 36-38) in
     :func:`dynamics.simulate.simulate` (RK4, 1 ms steps, fused casadi fast path). Reported for
     the first call (including building the fused functions) and a second, warm call; with
@@ -321,18 +325,18 @@ def sim_speed(sim_seconds: float, progress=None) -> dict:
     """
     from controllers import HybridController
     from dynamics.flatness import FlatnessMap
+    from dynamics.params import VehicleParams
+    from dynamics.references import CircularLoadTrajectory
     from dynamics.simulate import simulate
     from dynamics.state import taut_state
-    from planner.api import plan
-    from planner.examples import load_example
 
-    mission = load_example("rest_to_rest")
-    params = mission.vehicle
-    ref = plan(mission).trajectory
+    params = VehicleParams.reference()
+    ref = CircularLoadTrajectory(duration=float(sim_seconds))
     s0 = FlatnessMap(params).at(ref, [0.0])
     x0 = taut_state(s0["xL"][0], s0["vL"][0], s0["q"][0], s0["omega"][0], s0["R"][0],
                     s0["Omega"][0])
-    out = {"dt_s": 1e-3, "simulated_s": float(sim_seconds), "controller": "HybridController"}
+    out = {"dt_s": 1e-3, "simulated_s": float(sim_seconds), "controller": "HybridController",
+           "reference": "CircularLoadTrajectory (eq. 46)"}
     for label, jit in (("cold", False), ("warm", False), ("jit", True)):
         ctrl = HybridController(params, ref)
         t0 = time.perf_counter()
@@ -345,7 +349,7 @@ def sim_speed(sim_seconds: float, progress=None) -> dict:
                                                  if wall > build else math.nan),
                       "jit": str(res.stats.get("jit", "off")),
                       "final_load_error_m": float(np.linalg.norm(
-                          res.x_L[-1] - np.asarray(mission.waypoints[-1].position)))}
+                          res.x_L[-1] - FlatnessMap(params).at(ref, [res.t[-1]])["xL"][0]))}
         _log(progress, f"[bench] simulation {label}: {sim_seconds / wall:.1f}x real time "
                        f"({wall:.2f} s wall, build {build:.2f} s, {res.status})")
     return out
@@ -356,15 +360,15 @@ def flatness_throughput(n_samples: int, progress=None) -> dict:
 
     ``vectorised``: one call with ``n_samples`` points; ``single``: ``evaluate`` with one point
     per call; ``function``: the bare casadi ``flat_map`` Function called once per point.
-    The inputs are the derivatives of the rest-to-rest flat plan at uniform times.
+    The inputs are the derivatives of the paper's load circle (eq. 46) at uniform times.
     """
     from dynamics.flatness import FlatnessMap, flatness_function, params_vector
-    from planner.api import plan
-    from planner.examples import load_example
+    from dynamics.params import VehicleParams
+    from dynamics.references import CircularLoadTrajectory
 
-    mission = load_example("rest_to_rest")
-    ref = plan(mission).trajectory
-    fm = FlatnessMap(mission.vehicle)
+    params = VehicleParams.reference()
+    ref = CircularLoadTrajectory()
+    fm = FlatnessMap(params)
     X, P = ref.flat_derivatives(np.linspace(0.0, ref.duration, n_samples))
     fm.evaluate(X[:2], P[:2])                                           # warm-up
     times = []
@@ -379,7 +383,7 @@ def flatness_throughput(n_samples: int, progress=None) -> dict:
         fm.evaluate(X[i:i + 1], P[i:i + 1])
     single = n_single / (time.perf_counter() - t0)
     F = flatness_function()
-    p = params_vector(mission.vehicle)
+    p = params_vector(params)
     t0 = time.perf_counter()
     for i in range(n_single):
         F(X[i], P[i][None, :], p)
@@ -557,7 +561,7 @@ def markdown_report(results: dict) -> str:
                          f"{_fmt(_ratio(r['duration_s'], flat_r2r), '.3f')} | "
                          f"{_fmt(r['iterations'], '.0f')} | {_fmt(r['total_s'])} |")
     sim = results["simulation"]
-    lines += ["", "## Closed-loop simulation (1 kHz RK4, HybridController)", "",
+    lines += ["", "## Closed-loop simulation (1 kHz RK4, HybridController, eq. 46 circle)", "",
               "| run | wall s | build s | x real time | x real time (excl. build) | jit |",
               "|---|---|---|---|---|---|"]
     for k in ("cold", "warm", "jit"):

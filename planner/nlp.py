@@ -33,6 +33,7 @@ from functools import lru_cache
 
 import casadi as ca
 import numpy as np
+import scipy.sparse
 
 from dynamics.flatness import N_PARAMS, flatness_function
 
@@ -41,7 +42,7 @@ from .spline import basis_matrix, clamped_uniform_knots, derivative_gram
 __all__ = ["Structure", "get_solver", "solve_nlp"]
 
 N_XD = 7     # derivatives 0..6 of x_L
-_CLIP = 0.0
+_MAP_MODE = "thread"
 
 # Ipopt settings: measured on this machine, MUMPS stalls at tiny steps unless
 # mumps_scaling = 0; single-threaded linear algebra is faster on 2 cores.
@@ -49,8 +50,9 @@ _IPOPT_BASE = {
     "mumps_scaling": 0,
     "nlp_scaling_method": "gradient-based",
     "sb": "yes",
-    # exact Hessians of the flatness constraints are strongly indefinite here and stall
-    # Ipopt in tiny regularised steps; L-BFGS converges in tens of iterations (measured)
+    # default L-BFGS: on rest-to-rest moves the exact Hessians of the flatness constraints
+    # stall Ipopt in tiny regularised steps while L-BFGS converges in ~20 iterations;
+    # multi-waypoint min_time uses the exact Hessian (Structure.hessian, measured)
     "hessian_approximation": "limited-memory",
 }
 
@@ -68,7 +70,8 @@ class Structure:
     has_rate: bool
     has_speed: bool
     smoothness_order: int
-    #: "lbfgs" (min_time) or "objective": exact Hessian of the objective only, the
+    #: "lbfgs", "exact" (exact Lagrangian Hessian assembled per sample, _SampleHessian;
+    #: min_time with 3+ waypoints) or "objective": exact Hessian of the objective only, the
     #: constraints' curvature dropped (fixed_time: an ill-conditioned quadratic that
     #: L-BFGS cannot resolve; the constraints' exact Hessians stall Ipopt, measured)
     hessian: str = "lbfgs"
@@ -144,7 +147,7 @@ def _point_hessian(n_obs: int, has_rate: bool, has_speed: bool) -> ca.Function:
     lam = ca.SX.sym("lam", point.size1_out(0))
     gv = point(*ins)
     z = ca.vertcat(ca.vec(ins[0]), ins[2])
-    H = ca.hessian(ca.dot(lam, gv), z)[0]
+    H = ca.densify(ca.hessian(ca.dot(lam, gv), z)[0])   # dense: buffers are read as (22, 22)
     return ca.Function("plan_point_hess", ins + [lam], [H],
                        [point.name_in(i) for i in range(point.n_in())] + ["lam"], ["H"],
                        {"cse": True})
@@ -166,12 +169,18 @@ class _Solver:
     Bstack: np.ndarray   # (7, N, n) basis at collocation samples
     callback: object = None
     hess_cb: object = None
-    ctrl_fun: object = None
 
 
 def _sparse(A: np.ndarray) -> ca.DM:
-    """DM with structural zeros where ``A`` is exactly 0 (B-spline bases have local support)."""
-    return ca.sparsify(ca.DM(np.ascontiguousarray(A, dtype=float)))
+    """DM with structural zeros where ``A`` is exactly 0 (B-spline bases have local support).
+
+    Through scipy's CSC (a dense ``DM(ndarray)`` conversion costs seconds at 32 waypoints).
+    """
+    csc = scipy.sparse.csc_matrix(np.asarray(A, dtype=float))
+    csc.eliminate_zeros()
+    csc.sort_indices()
+    return ca.DM(ca.Sparsity(csc.shape[0], csc.shape[1], csc.indptr.tolist(),
+                             csc.indices.tolist()), csc.data.tolist())
 
 
 def _layout(sizes: list[tuple[str, int]]) -> dict:
@@ -246,12 +255,12 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
     n_con = len(st.con_names())
     gcj, Jm = point_jac.map(N, "serial")(*args)                       # Jm: n_con x 22N
     cols = []
+    Es = [_sparse(np.repeat(Bstack[k], n_con, axis=0)) for k in range(N_XD)]  # (N n_con) x n
     for a in range(3):
         acc = None
         for k in range(N_XD):
             m = ca.vec(Jm[:, list(range(a + 3 * k, 22 * N, 22))])       # (j, con) order
-            E = _sparse(np.repeat(Bstack[k], n_con, axis=0))          # (N n_con) x n
-            term = ca.mtimes(ca.diag(m), E)
+            term = ca.mtimes(ca.diag(m), Es[k])
             acc = term if acc is None else acc + term
         cols.append(acc)
     cols.append(ca.vec(Jm[:, list(range(21, 22 * N, 22))]) / T0)
@@ -273,24 +282,29 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
             "expand": False}
     opts["jac_g"] = jac_g
     hess_cb = None
-    if st.hessian in ("objective", "convex"):
+    if st.hessian in ("objective", "exact"):
         lam_f = ca.MX.sym("lam_f")
         lam_g = ca.MX.sym("lam_g", g.numel())
         H = lam_f * ca.hessian(J, x)[0]
-        if st.hessian == "convex":
+        if st.hessian == "exact":
             # exact Hessian of the objective and of the (bilinear) boundary rows; the
             # collocation part is added per sample by the callback
             n_lin = g_lin.numel()
             H = H + ca.hessian(ca.dot(lam_g[:n_lin], g_lin), x)[0]
         hess_rest = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [ca.triu(H)],
                                 ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
-        if st.hessian == "convex":
-            hess_cb = _ConvexHessian(st, Bstack, p_layout, n_p, g.numel(), g_blocks["colloc"],
+        if st.hessian == "exact":
+            hess_cb = _SampleHessian(st, Bstack, p_layout, n_p, g.numel(), g_blocks["colloc"],
                                      n_con, hess_rest)
             opts["hess_lag"] = hess_cb
         else:
             opts["hess_lag"] = hess_rest
         opts["ipopt"]["hessian_approximation"] = "exact"
+        if st.hessian == "exact":
+            # measured: the monotone barrier update fails waypoints_3d (500 iterations of
+            # large regularisations), the adaptive one solves it in 42 and cuts the
+            # iterations elsewhere by 10-70 %
+            opts["ipopt"]["mu_strategy"] = "adaptive"
     if callback is not None:
         opts["iteration_callback"] = callback
         opts["iteration_callback_ignore_errors"] = True
@@ -301,20 +315,20 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
     return sv
 
 
-class _ConvexHessian(ca.Callback):
-    r"""Hessian of the Lagrangian with every sample's curvature projected onto the PSD cone.
+class _SampleHessian(ca.Callback):
+    r"""Exact Hessian of the Lagrangian, assembled sample by sample (Ipopt ``hess_lag``).
 
     The Lagrangian is :math:`\sigma J(x) + \sum_j \lambda_j^T g_j(z_j) + \lambda_b^T g_b(x)`
     with :math:`z_j = A_j x = (\mathrm{vec}\,Y_j, s/T_0)` linear in the variables (the
-    spline jets at collocation sample ``j`` depend on ``d + 1`` control points only). Its
-    Hessian is :math:`\sigma \nabla^2 J + \nabla^2 (\lambda_b^T g_b)
-    + \sum_j A_j^T H_j A_j`, :math:`H_j = \nabla^2_z (\lambda_j^T g_j)` (22 x 22, exact
-    SX). Each :math:`H_j` is replaced by its PSD part (eigenvalues clipped at 0) before the
-    sum: the flatness constraints' curvature is strongly indefinite in directions that
-    the near-linear min-time objective does not fix, and Ipopt's remedy (adding
-    :math:`\delta I` to the whole Hessian) then stalls in tiny steps; the clipped sum is
-    PSD, so no global regularisation is needed, and it keeps the exact positive
-    curvature that L-BFGS needs hundreds of iterations to learn (measured).
+    spline jets at collocation sample ``j`` depend on ``d + 1`` control points only), so
+    the Hessian is :math:`\sigma \nabla^2 J + \nabla^2 (\lambda_b^T g_b)
+    + \sum_j A_j^T H_j A_j` with :math:`H_j = \nabla^2_z (\lambda_j^T g_j)` (22 x 22, one
+    mapped SX Function over the flatness map, paper Section III). The sum is formed in
+    numpy on the 25 x 25 local blocks and scattered into a fixed sparsity: one pass per
+    iteration instead of a coloured sweep of the whole graph. Measured on 4-16 waypoint
+    missions: 40-150 Ipopt iterations where L-BFGS needs 250-500+ or fails.
+    Clipping each :math:`H_j` to its PSD part was tried and is slower (linear
+    convergence: the dropped negative curvature is large).
     """
 
     def __init__(self, st, Bstack, p_layout, n_p, n_g, colloc, n_con, hess_rest):
@@ -324,7 +338,8 @@ class _ConvexHessian(ca.Callback):
         self.n_x = 3 * n + 1
         self.n_p, self.n_g = n_p, n_g
         self.p_layout, self.colloc = p_layout, colloc
-        self.Bs = np.ascontiguousarray(np.transpose(Bstack, (1, 0, 2)).reshape(N * N_XD, n))
+        self.Bs_sparse = scipy.sparse.csr_matrix(
+            np.transpose(Bstack, (1, 0, 2)).reshape(N * N_XD, n))
         # local support of every sample: d + 1 consecutive control points from i0
         nz = np.any(Bstack != 0.0, axis=0)                                # (N, n)
         i0 = np.array([np.nonzero(r)[0][0] for r in nz])
@@ -354,7 +369,7 @@ class _ConvexHessian(ca.Callback):
         self.pos_s = np.searchsorted(keys, cols_s * nx + rows_s)
         self.pos_rest = np.searchsorted(keys, c_rest * nx + r_rest)
         self.nnz = keys.size
-        self.hmap = _point_hessian(st.n_obstacles, st.has_rate, st.has_speed).map(N, "serial")
+        self.hmap = _point_hessian(st.n_obstacles, st.has_rate, st.has_speed).map(N, _MAP_MODE, 2)
         self.n_obs = st.n_obstacles
         self.construct("slung_convex_hessian", {})
 
@@ -376,41 +391,71 @@ class _ConvexHessian(ca.Callback):
     def get_sparsity_out(self, i):
         return self.sp
 
-    def eval(self, arg):
-        x = np.array(arg[0]).ravel()
-        p = np.array(arg[1]).ravel()
-        lam_g = np.array(arg[3]).ravel()
+    def has_eval_buffer(self):
+        return True
+
+    def _buffers(self):
+        """Zero-copy evaluation buffers of the mapped sample Hessian and the rest."""
+        N, nO = self.N, max(self.n_obs, 1)
+        self._in = [np.zeros(3 * N_XD * N), np.zeros(3 * N), np.zeros(N),
+                    np.zeros(N_PARAMS * N), np.zeros(3 * nO * N), np.zeros((2 + nO) * N),
+                    np.zeros(self.n_con * N)]
+        self._H = np.zeros(22 * 22 * N)
+        buf, self._hev = self.hmap.buffer()
+        for i, v in enumerate(self._in):
+            buf.set_arg(i, memoryview(v))
+        buf.set_res(0, memoryview(self._H))
+        self._hbuf = buf
+        self._rest_out = np.zeros(self.hess_rest.nnz_out(0))
+        self._rest_in = [np.zeros(self.n_x), np.zeros(self.n_p), np.zeros(1),
+                         np.zeros(self.n_g)]
+        rbuf, self._rev = self.hess_rest.buffer()
+        for i, v in enumerate(self._rest_in):
+            rbuf.set_arg(i, memoryview(v))
+        rbuf.set_res(0, memoryview(self._rest_out))
+        self._rbuf = rbuf
+        self._p_last = None
+
+    def eval_buffer(self, arg, res):
+        if not hasattr(self, "_hev"):
+            self._buffers()
+        x = np.frombuffer(arg[0], dtype=float)
+        p = np.frombuffer(arg[1], dtype=float)
+        lam_f = np.frombuffer(arg[2], dtype=float)
+        lam_g = np.frombuffer(arg[3], dtype=float)
         n, N, lay = self.n, self.N, self.p_layout
+        nO = max(self.n_obs, 1)
         P = x[:3 * n].reshape(n, 3, order="F")
         T0 = float(p[lay["T0"]][0])
         c = x[3 * n] / T0
-        Y = (self.Bs @ P).T                                    # 3 x 7N, (j, k) columns
-        nO = max(self.n_obs, 1)
-        H = self.hmap(Y, p[lay["psi"]].reshape(1, -1), np.full((1, N), c),
-                      np.tile(p[lay["veh"]][:, None], (1, N)),
-                      np.tile(p[lay["obs"]].reshape(nO, 3).T, (1, N)),
-                      np.tile(p[lay["scales"]][:, None], (1, N)),
-                      lam_g[self.colloc].reshape(N, self.n_con).T)
-        H = np.array(H).reshape(22, N, 22).transpose(1, 0, 2)   # (N, 22, 22)
-        H = 0.5 * (H + np.transpose(H, (0, 2, 1)))
-        if _CLIP is None:
-            Hp = H
-        else:
-            ev, V = np.linalg.eigh(H)
-            Hp = np.einsum("nik,nk,njk->nij", V, np.maximum(ev, _CLIP * np.abs(ev)), V)
+        # column-major layouts of the mapped inputs (3 x 7N jets: (j, k) columns)
+        Y, psi, cc, veh, obs, sc, lam = self._in
+        Y[:] = (self.Bs_sparse @ P).ravel()
+        if self._p_last is None or not np.array_equal(self._p_last, p):
+            psi[:] = p[lay["psi"]]
+            veh[:] = np.tile(p[lay["veh"]], N)
+            obs[:] = np.tile(p[lay["obs"]][:3 * nO], N)
+            sc[:] = np.tile(p[lay["scales"]], N)
+            self._p_last = p.copy()
+        cc[:] = c
+        lam[:] = lam_g[self.colloc]
+        self._hev()
+        H = self._H.reshape(N, 22, 22)                           # H_j (symmetric)
         A = self.A.copy()
         A[:, 21, -1] = 1.0 / T0
-        Hl = np.transpose(A, (0, 2, 1)) @ Hp @ A                # (N, 25, 25)
+        Hl = np.transpose(A, (0, 2, 1)) @ H @ A                # (N, 25, 25)
         vals = np.bincount(self.pos_s, weights=Hl[:, self.iu[0], self.iu[1]].ravel(),
                            minlength=self.nnz)
-        rest = self.hess_rest(arg[0], arg[1], arg[2], arg[3])
-        vals += np.bincount(self.pos_rest, weights=np.array(rest.nonzeros()),
-                            minlength=self.nnz)
-        return [ca.DM(self.sp, vals)]
+        for dst, src in zip(self._rest_in, (x, p, lam_f, lam_g), strict=True):
+            dst[:] = src
+        self._rev()
+        vals += np.bincount(self.pos_rest, weights=self._rest_out, minlength=self.nnz)
+        np.frombuffer(res[0], dtype=float)[:] = vals
+        return 0
 
 
 class _ProgressCallback(ca.Callback):
-    """Ipopt iteration callback forwarding (iteration, objective, inf_pr) to a callable."""
+    """Ipopt iteration callback forwarding (iteration, objective, inf_pr) to ``target``."""
 
     def __init__(self, n_x: int, n_g: int):
         ca.Callback.__init__(self)
@@ -440,11 +485,11 @@ class _ProgressCallback(ca.Callback):
     def eval(self, arg):
         if self.target is not None:
             names = ca.nlpsol_out()
-            gval = np.array(arg[names.index("g")]).ravel()
+            gval = arg[names.index("g")].full().ravel()
             inf_pr = 0.0
             if self.lbg is not None and gval.size:
                 inf_pr = float(max(0.0, np.max(self.lbg - gval), np.max(gval - self.ubg)))
-            fval = float(np.array(arg[names.index("f")]).ravel()[0])
+            fval = float(arg[names.index("f")])
             it = self.iteration
             self.iteration += 1
             self.target(it, fval, inf_pr)
@@ -460,11 +505,15 @@ _SOLVERS: dict = {}
 
 def get_solver(st: Structure, print_level: int, max_iter: int, tol: float,
                with_callback: bool = False) -> tuple[_Solver, bool]:
-    """Solver for structure ``st``, built once per process (returns ``(solver, was_cached)``)."""
-    key = (st, print_level, max_iter, tol, with_callback)
+    """Solver for structure ``st``, built once per process (returns ``(solver, was_cached)``).
+
+    ``with_callback`` is ignored: every solver carries the progress callback (idle unless
+    a ``progress`` callable is given), so a progress run reuses the cached solver.
+    """
+    key = (st, print_level, max_iter, tol)
     if key in _SOLVERS:
         return _SOLVERS[key], True
-    cb = _ProgressCallback(3 * st.n_ctrl + 1, _n_g(st)) if with_callback else None
+    cb = _ProgressCallback(3 * st.n_ctrl + 1, _n_g(st))
     sv = _build(st, print_level, max_iter, tol, cb)
     sv.callback = cb
     _SOLVERS[key] = sv
@@ -517,214 +566,6 @@ def solve_nlp(sv: _Solver, inp: NLPInput, progress=None) -> dict:
         cb.iteration = 0
     t0 = time.perf_counter()
     res = sv.solver(x0=inp.x0, p=p, lbx=inp.lbx, ubx=inp.ubx, lbg=inp.lbg, ubg=inp.ubg)
-    wall = time.perf_counter() - t0
-    st = sv.solver.stats()
-    if cb is not None:
-        cb.target = None
-    return {"x": np.array(res["x"]).ravel(), "g": np.array(res["g"]).ravel(),
-            "f": float(res["f"]), "status": str(st.get("return_status", "unknown")),
-            "success": bool(st.get("success", False)), "iterations": int(st.get("iter_count", 0)),
-            "solve_time_s": wall}
-
-
-# ------------------------------------------------------ per-segment time allocation ------
-
-@dataclass(frozen=True)
-class SegStructure:
-    r"""Cache key of the segmented ``min_time`` NLP (one clamped B-spline per segment).
-
-    Segment ``i`` (waypoint ``i`` to ``i + 1``) is a clamped B-spline of degree ``d`` with
-    ``n_seg_ctrl = 14 + n_free`` control points in its own normalised time
-    :math:`u = (t - t_i)/T_i \in [0, 1]`. Its first and last 7 control points are fixed
-    linear maps of the physical jets :math:`x_L^{(k)}, k = 0..6` at its two waypoints,
-    scaled by :math:`T_i^k` (:math:`d^k x/du^k = T_i^k x^{(k)}`); consecutive segments share
-    the jet of their common waypoint, so the path is C^6 by construction and the waypoints'
-    passage times (the durations :math:`T_i`) are decision variables.
-
-    Decision variables (all O(1)): the interior waypoints' jets :math:`z_{i,k} =
-    x^{(k)} T_{ref}^k` (k = 1..6), the ``n_free`` middle control points of every segment
-    (m), and the duration ratios :math:`r_i = T_i / T_{0,i}`.
-    """
-
-    degree: int
-    n_free: int
-    n_segments: int
-    samples_per_span: int
-    n_obstacles: int
-    has_rate: bool
-    has_speed: bool
-    smoothness_order: int
-
-    @property
-    def n_seg_ctrl(self) -> int:
-        return 2 * N_XD + self.n_free
-
-    @property
-    def knots(self) -> np.ndarray:
-        return clamped_uniform_knots(self.n_seg_ctrl, self.degree)
-
-    @property
-    def n_colloc_seg(self) -> int:
-        return self.samples_per_span * (self.n_seg_ctrl - self.degree) + 1
-
-    @property
-    def tau_colloc(self) -> np.ndarray:
-        """Collocation samples in the segment's normalised time ``u``."""
-        return np.linspace(0.0, 1.0, self.n_colloc_seg)
-
-    @property
-    def n_x(self) -> int:
-        S = self.n_segments
-        return 18 * (S - 1) + 3 * S * self.n_free + S
-
-    def con_names(self) -> list[str]:
-        return Structure.con_names(self)     # same per-sample rows
-
-    def end_maps(self):
-        """``(L0inv, L1inv)``: control points 0..6 (resp. the last 7) from the u-jets."""
-        d, m = self.degree, self.n_seg_ctrl
-        B0 = np.vstack([basis_matrix(self.knots, d, [0.0], k) for k in range(N_XD)])
-        B1 = np.vstack([basis_matrix(self.knots, d, [1.0], k) for k in range(N_XD)])
-        return np.linalg.inv(B0[:, :N_XD]), np.linalg.inv(B1[:, m - N_XD:])
-
-
-def _build_segmented(st: SegStructure, print_level: int, max_iter: int, tol: float,
-                     with_callback: bool) -> _Solver:
-    t0 = time.perf_counter()
-    d, m, S, nf = st.degree, st.n_seg_ctrl, st.n_segments, st.n_free
-    Ns = st.n_colloc_seg
-    N = S * Ns
-    n = S * m
-    knots = st.knots
-    tau = st.tau_colloc
-    Bseg = np.stack([basis_matrix(knots, d, tau, k) for k in range(N_XD)])    # (7, Ns, m)
-    Bstack = np.zeros((N_XD, N, n))
-    for i in range(S):
-        Bstack[:, i * Ns:(i + 1) * Ns, i * m:(i + 1) * m] = Bseg
-    G = derivative_gram(knots, d, st.smoothness_order)
-    L0inv, L1inv = st.end_maps()
-    nO = st.n_obstacles
-
-    p_layout = _layout([("veh", N_PARAMS), ("T0", S), ("Tref", 1), ("w", 3), ("wq", S),
-                        ("psi", 3 * N), ("obs", 3 * max(nO, 1)), ("scales", 2 + max(nO, 1)),
-                        ("wp", 3 * (S + 1)), ("jet_start", 18), ("jet_goal", 18)])
-    n_p = sum(sl.stop - sl.start for sl in p_layout.values())
-    x = ca.MX.sym("x", st.n_x)
-    p = ca.MX.sym("p", n_p)
-    nz = 18 * (S - 1)
-    Z = ca.reshape(x[:nz], 18, max(S - 1, 1)) if S > 1 else None       # (k-1)*3 + a rows
-    F = x[nz:nz + 3 * S * nf]
-    r = x[nz + 3 * S * nf:]
-    veh = p[p_layout["veh"]]
-    T0 = p[p_layout["T0"]]
-    Tref = p[p_layout["Tref"]]
-    w = p[p_layout["w"]]
-    wq = p[p_layout["wq"]]
-    wp = ca.reshape(p[p_layout["wp"]], 3, S + 1)
-    jets = [ca.reshape(p[p_layout["jet_start"]], 3, 6)]
-    jets += [ca.reshape(Z[:, i], 3, 6) for i in range(S - 1)]
-    jets.append(ca.reshape(p[p_layout["jet_goal"]], 3, 6))               # 3 x 6, scaled
-    Ti = T0 * r
-    rho = Ti / Tref
-    Pseg = []
-    for i in range(S):
-        def ujet(wi, Zi, rh):
-            cols = [wi] + [Zi[:, k - 1] * rh ** k for k in range(1, N_XD)]
-            return ca.horzcat(*cols).T                                   # 7 x 3, d^k/du^k
-        head = ca.mtimes(ca.DM(L0inv), ujet(wp[:, i], jets[i], rho[i]))
-        tail = ca.mtimes(ca.DM(L1inv), ujet(wp[:, i + 1], jets[i + 1], rho[i]))
-        parts = [head]
-        if nf:
-            parts.append(ca.reshape(F[3 * nf * i:3 * nf * (i + 1)], nf, 3))
-        parts.append(tail)
-        Pseg.append(ca.vertcat(*parts))
-    Pall = ca.vertcat(*Pseg)                                             # n x 3
-    ctrl_fun = ca.Function("seg_ctrl", [x, p], [Pall], ["x", "p"], ["P"])
-
-    g_parts, sizes = [], []
-
-    def add(name, expr):
-        g_parts.append(expr)
-        sizes.append((name, expr.numel()))
-
-    Bs = np.transpose(Bstack, (1, 0, 2)).reshape(N * N_XD, n)
-    Yin = ca.mtimes(_sparse(Bs), Pall).T                                 # 3 x 7N
-    psi = ca.reshape(p[p_layout["psi"]], 1, 3 * N)
-    obs = ca.reshape(p[p_layout["obs"]], 3, max(nO, 1))
-    scales = p[p_layout["scales"]]
-    Sel = np.kron(np.eye(S), np.ones((1, Ns)))                           # S x N
-    c = 1.0 / Ti
-    crow = ca.mtimes(c.T, _sparse(Sel))
-    point, point_jac = _point_function(nO, st.has_rate, st.has_speed)
-    args = (Yin, psi, crow, ca.repmat(veh, 1, N), ca.repmat(obs, 1, N),
-            ca.repmat(scales, 1, N))
-    gc = point.map(N, "serial")(*args)
-    add("colloc", ca.vec(gc))
-    g = ca.vertcat(*g_parts)
-    g_blocks = _layout(sizes)
-
-    # chain rule: g(Y(P(x)), c(r)); dg/dP through the per-sample Jacobians as in _build
-    n_con = len(st.con_names())
-    gcj, Jm = point_jac.map(N, "serial")(*args)
-    cols = []
-    for a in range(3):
-        acc = None
-        for k in range(N_XD):
-            mk = ca.vec(Jm[:, list(range(a + 3 * k, 22 * N, 22))])
-            E = _sparse(np.repeat(Bstack[k], n_con, axis=0))
-            term = ca.mtimes(ca.diag(mk), E)
-            acc = term if acc is None else acc + term
-        cols.append(acc)
-    jac_P = ca.horzcat(*cols)                                            # (N n_con) x 3n
-    dPdx = ca.jacobian(ca.vec(Pall), x)                                  # small, sparse
-    mc = ca.vec(Jm[:, list(range(21, 22 * N, 22))])
-    Ec = _sparse(np.repeat(Sel.T, n_con, axis=0))                        # (N n_con) x S
-    dcdr = -c / r                                                        # d(1/(T0 r))/dr
-    jac_r = ca.mtimes(ca.mtimes(ca.diag(mc), Ec), ca.diag(dcdr))
-    jac_colloc = ca.mtimes(jac_P, dPdx)
-    jac_colloc = ca.horzcat(jac_colloc[:, :st.n_x - S], jac_colloc[:, st.n_x - S:] + jac_r)
-    jac_g = ca.Function("nlp_jac_g", [x, p], [ca.vec(gcj), jac_colloc],
-                        ["x", "p"], ["g", "jac_g_x"])
-
-    Gs = _sparse(G)
-    quads = ca.vertcat(*[ca.sum1(ca.sum2(Pi * ca.mtimes(Gs, Pi))) for Pi in Pseg])
-    J = w[0] * ca.dot(T0, r) + w[2] * ca.dot(wq, quads)
-
-    opts = {"ipopt": dict(_IPOPT_BASE, print_level=print_level, max_iter=max_iter, tol=tol,
-                          acceptable_tol=max(tol * 100, 1e-6), acceptable_iter=10),
-            "print_time": False, "error_on_fail": False, "expand": False, "jac_g": jac_g}
-    cb = _ProgressCallback(st.n_x, g.numel()) if with_callback else None
-    if cb is not None:
-        opts["iteration_callback"] = cb
-        opts["iteration_callback_ignore_errors"] = True
-    solver = ca.nlpsol("slung_plan_seg", "ipopt", {"x": x, "p": p, "f": J, "g": g}, opts)
-    sv = _Solver(st, solver, st.n_x, n_p, g.numel(), g_blocks, p_layout,
-                 time.perf_counter() - t0, G, None, None, Bseg)
-    sv.callback = cb
-    sv.ctrl_fun = ctrl_fun
-    return sv
-
-
-def get_seg_solver(st: SegStructure, print_level: int, max_iter: int, tol: float,
-                   with_callback: bool = False) -> tuple[_Solver, bool]:
-    """Segmented solver for ``st``, built once per process (``(solver, was_cached)``)."""
-    key = (st, print_level, max_iter, tol, with_callback)
-    if key in _SOLVERS:
-        return _SOLVERS[key], True
-    sv = _build_segmented(st, print_level, max_iter, tol, with_callback)
-    _SOLVERS[key] = sv
-    return sv, False
-
-
-def solve_raw(sv: _Solver, p, x0, lbx, ubx, lbg, ubg, progress=None) -> dict:
-    """Run Ipopt once on packed numbers; returns x, status, stats (never raises)."""
-    cb = sv.callback
-    if cb is not None:
-        cb.target = progress
-        cb.lbg, cb.ubg = lbg, ubg
-        cb.iteration = 0
-    t0 = time.perf_counter()
-    res = sv.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
     wall = time.perf_counter() - t0
     st = sv.solver.stats()
     if cb is not None:

@@ -55,7 +55,8 @@ class PlanOptions:
         Ipopt ``print_level`` (0..12), default 0.
     smoothness_weight : float
         Weight of the normalised smoothness regulariser in ``min_time`` (relative to the
-        normalised duration), default 1e-3.
+        normalised duration), default 1e-2 (measured: 1e-3 gives 0.4-3.3 % shorter
+        durations but about twice the exact-Hessian iterations on 4 and 8 waypoints).
     default_max_tilt_deg : float or None
         Tilt limit (deg) applied when the mission sets none, default 60. Without it the
         min-time optimum tilts past 110 deg with the load above the quadrotor.
@@ -83,7 +84,7 @@ class PlanOptions:
     tol: float = 1e-6
     max_iter: int = 500
     print_level: int = 0
-    smoothness_weight: float = 1e-3
+    smoothness_weight: float = 1e-2
     default_max_tilt_deg: Optional[float] = 60.0
     default_max_cable_angle_deg: Optional[float] = 70.0
     default_tension_fraction: float = 0.1

@@ -28,7 +28,10 @@ class PlanResult:
     stats : dict
         ``iterations``, ``solve_time_s``, ``setup_time_s`` (building the NLP; 0 when cached),
         ``total_time_s``, ``objective``, ``refinements``, ``dense_check_margins``
-        (worst relative margin of every constraint, >= -check_tol).
+        (worst relative margin of every constraint, >= -check_tol); free-duration
+        ``min_time`` adds ``strategy`` (``"exact/ctrlN"`` or ``"lbfgs/ctrlN"``: Hessian and
+        control points per segment of the returned plan) and ``attempts`` (each strategy
+        tried with its Ipopt status).
     duration : float
         Duration in s.
     mission : planner.mission.Mission

@@ -7,6 +7,12 @@ acceleration-limited move, or from the waypoints' own times when given) and the 
 duration ``T`` is a variable (``min_time``) or fixed (``fixed_time``). Yaw is not
 optimised: it is held at the waypoint yaws (0 when none is given; a missing yaw repeats the
 previous one) with a C^2 quintic-smoothstep transition between waypoints.
+
+``min_time`` without waypoint times tries strategies in a fixed order
+(:func:`_min_time_attempts`: the exact per-sample Lagrangian Hessian first for 3+
+waypoints, L-BFGS first for rest-to-rest moves, then fall-backs) and returns the first
+plan that passes the dense check; ``stats["attempts"]`` lists what was tried. The order
+depends only on the mission, so the output stays deterministic.
 """
 
 from __future__ import annotations
@@ -20,27 +26,16 @@ from dynamics.errors import InfeasibleError, InvalidInputError, MissionError, So
 from dynamics.flatness import FlatnessMap, params_vector
 
 from .constraints import ResolvedLimits, check_samples, resolve_limits, worst_of
-from .nlp import (
-    N_XD,
-    NLPInput,
-    SegStructure,
-    Structure,
-    get_seg_solver,
-    get_solver,
-    solve_nlp,
-    solve_raw,
-)
+from .nlp import N_XD, NLPInput, Structure, get_solver, solve_nlp
 from .options import PlanOptions
 from .result import PlanResult
-from .spline import basis_matrix, bspline_eval, yaw_profile
+from .spline import basis_matrix, derivative_gram, yaw_profile
 from .trajectory import FlatTrajectory
 
 __all__ = ["plan"]
 
 _SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 _INFEASIBLE = ("Infeasible_Problem_Detected",)
-_SEGMENTED = False
-_MIN_TIME_HESSIAN = "lbfgs"
 
 
 # ------------------------------------------------------------------ mission data ---------
@@ -172,8 +167,10 @@ def _fixed_duration(mission):
 class _Problem:
     """Everything about one mission and one structure needed for guesses and bounds."""
 
-    def __init__(self, mission, opts: PlanOptions, lim: ResolvedLimits, samples_per_span):
+    def __init__(self, mission, opts: PlanOptions, lim: ResolvedLimits, samples_per_span,
+                 hessian: str = "lbfgs"):
         self.mission, self.opts, self.lim = mission, opts, lim
+        self.hessian = hessian
         self.pos, self.vel, self.times = _waypoint_arrays(mission)
         K = self.pos.shape[0]
         nseg = K - 1
@@ -185,13 +182,13 @@ class _Problem:
             n_obstacles=lim.n_obstacles, has_rate=lims.max_body_rate is not None,
             has_speed=lims.max_load_speed is not None,
             smoothness_order=int(mission.objective.smoothness_order),
-            hessian="objective" if _fixed_duration(mission) is not None else _MIN_TIME_HESSIAN)
+            hessian="objective" if _fixed_duration(mission) is not None else hessian)
         self.knots = self.structure.knots
         self.yaw = _yaw_values(mission)
         self.fmap = FlatnessMap(mission.vehicle)
 
     def with_samples(self, samples_per_span):
-        return _Problem(self.mission, self.opts, self.lim, samples_per_span)
+        return _Problem(self.mission, self.opts, self.lim, samples_per_span, self.hessian)
 
     # linear constraints A P = b(T) shared by the guess and the NLP
     def equality_rows(self, tau_wp, T, extra=()):
@@ -508,13 +505,8 @@ def plan(mission, options: PlanOptions | None = None, *, progress=None) -> PlanR
         traj, margins, res = _solve_allocation(prob, "fixed_time", T, P, tau_wp, True,
                                                progress, stats)
     elif not interior_times:
-        T, P, tau_wp = _guess_duration(prob, gram, T_lo)
-        T *= opts.duration_guess_factor
-        if len(pos) > 2 and _SEGMENTED:
-            traj, margins, res, tau_wp = _solve_segmented(prob, T, P, tau_wp, progress, stats)
-        else:
-            traj, margins, res = _solve_allocation(prob, "min_time", T, P, tau_wp, False,
-                                                   progress, stats)
+        traj, margins, res, tau_wp = _min_time_cascade(prob, mission, opts, lim, T_lo,
+                                                       progress, stats)
     else:
         traj, margins, res, tau_wp = _min_time_with_times(prob, gram, T_lo, times, progress,
                                                           stats)
@@ -523,7 +515,8 @@ def plan(mission, options: PlanOptions | None = None, *, progress=None) -> PlanR
     stats["nlp_objective"] = res["f"]
     r = int(mission.objective.smoothness_order)
     P, T = traj.control_points, traj.duration
-    stats["smoothness_integral"] = float(T ** (1 - 2 * r) * np.sum(P * (gram @ P)))
+    G = derivative_gram(traj.knots, traj.degree, r)      # the returned spline's own basis
+    stats["smoothness_integral"] = float(T ** (1 - 2 * r) * np.sum(P * (G @ P)))
     stats["objective"] = (float(T) if mode == "min_time" else stats["smoothness_integral"])
     stats["dense_check_margins"] = {k: v[0] for k, v in margins.items()}
     stats["total_time_s"] = time.perf_counter() - t_start
@@ -568,192 +561,41 @@ def _min_time_with_times(prob, gram, T_lo, times, progress, stats):
     return best
 
 
-# ------------------------------------------------------ per-segment time allocation ------
+def _min_time_attempts(mission, opts: PlanOptions):
+    """The ``min_time`` strategies tried in order, as ``(hessian, options)``.
 
-def _seg_structure(prob: _Problem, samples_per_span: int) -> SegStructure:
-    st = prob.structure
-    return SegStructure(degree=st.degree, n_free=max(prob.opts.ctrl_per_segment - 3, 0),
-                        n_segments=len(prob.pos) - 1, samples_per_span=samples_per_span,
-                        n_obstacles=st.n_obstacles, has_rate=st.has_rate,
-                        has_speed=st.has_speed, smoothness_order=st.smoothness_order)
-
-
-def _split_guess(prob: _Problem, sst: SegStructure, P, T, tau_wp, Tref):
-    """Segmented variables reproducing the single-spline guess.
-
-    The interior waypoints' jets are the guess's derivatives there; every segment's free
-    middle control points fit the guess's positions in the least-squares sense with its end
-    control points fixed by the jets. Returns ``(x0, T0s)``.
+    Measured on random 1-2 m waypoint missions (reference vehicle, thrust_max 12 N):
+    with 3 or more waypoints the L-BFGS NLP needs 250-500+ iterations (it fails at 8) while
+    the exact Hessian (:class:`planner.nlp._SampleHessian`) converges in 40-150; on
+    rest-to-rest moves it is the other way round (L-BFGS 20 iterations, the exact Hessian
+    stalls in inertia corrections). The remaining strategies are fall-backs.
     """
-    d, m, nf, S = sst.degree, sst.n_seg_ctrl, sst.n_free, sst.n_segments
-    kg, dg = prob.knots, prob.structure.degree
-    T0s = np.diff(tau_wp) * T
-    D = bspline_eval(kg, dg, P, tau_wp, N_XD) * (T ** -np.arange(N_XD))[None, None, :]
-    z = D[:, :, 1:] * (Tref ** np.arange(1, N_XD))[None, None, :]       # (K, 3, 6)
-    L0inv, L1inv = sst.end_maps()
-    kn = sst.knots
-    u_fit = np.linspace(0.0, 1.0, 4 * m)
-    Bfit = basis_matrix(kn, d, u_fit, 0)
-    free = []
-    for i in range(S):
-        uj0 = D[i].T * (T0s[i] ** np.arange(N_XD))[:, None]               # 7 x 3
-        uj1 = D[i + 1].T * (T0s[i] ** np.arange(N_XD))[:, None]
-        head, tail = L0inv @ uj0, L1inv @ uj1
-        if nf:
-            X = bspline_eval(kg, dg, P, tau_wp[i] + (tau_wp[i + 1] - tau_wp[i]) * u_fit,
-                             1)[:, :, 0]
-            rhs = X - Bfit[:, :N_XD] @ head - Bfit[:, m - N_XD:] @ tail
-            mid = np.linalg.lstsq(Bfit[:, N_XD:m - N_XD], rhs, rcond=None)[0]
-            free.append(mid.reshape(-1, order="F"))
-    zi = [z[i].reshape(-1, order="F") for i in range(1, S)]
-    x0 = np.concatenate(zi + free + [np.ones(S)])
-    assert x0.size == sst.n_x
-    return x0, T0s
+    coarse = opts.replace(ctrl_per_segment=min(opts.ctrl_per_segment, 3))
+    # the first strategy gets a budget (all measured exact-Hessian solves took <= 104
+    # iterations) so that a failure leaves time for the fall-backs
+    first = opts.replace(max_iter=min(opts.max_iter, 250))
+    if len(mission.waypoints) > 2:
+        return [("exact", first), ("lbfgs", opts), ("lbfgs", coarse)]
+    return [("lbfgs", first), ("exact", opts)]
 
 
-def _seg_numbers(prob: _Problem, sv, sst: SegStructure, T0s, Tref, x0):
-    """Parameters and bounds of one segmented solve."""
-    lim, opts = prob.lim, prob.opts
-    veh = prob.mission.vehicle
-    S, Ns = sst.n_segments, sst.n_colloc_seg
-    N = S * Ns
-    lay = sv.p_layout
-    r = sst.smoothness_order
-    p = np.zeros(sv.n_p)
-    p[lay["veh"]] = params_vector(veh)
-    p[lay["T0"]] = T0s
-    p[lay["Tref"]] = Tref
-    p[lay["w"]] = (1.0 / float(np.sum(T0s)), 0.0, opts.smoothness_weight)
-    p[lay["wp"]] = prob.pos.reshape(-1)
-    for key, v in (("jet_start", prob.vel[0]), ("jet_goal", prob.vel[-1])):
-        jet = np.zeros((3, 6))
-        if v is not None:
-            jet[:, 0] = v * Tref
-        p[lay[key]] = jet.reshape(-1, order="F")
-    u = sst.tau_colloc
-    psi = np.vstack([yaw_profile([0.0, 1.0], prob.yaw[i:i + 2], u) for i in range(S)])
-    p[lay["psi"]] = psi.reshape(-1)
-    if sst.n_obstacles:
-        p[lay["obs"]] = np.asarray(lim.obstacle_centers, dtype=float).reshape(-1)
-    clo, cup, scales = _colloc_bounds(sst, lim, opts, veh)
-    p[lay["scales"]] = scales
-    # smoothness weights: sum_i T_i^(1-2r) quad_i = 1 at the guess
-    p[lay["wq"]] = 1.0
-    Pall = np.array(sv.ctrl_fun(x0, p))
-    m = sst.n_seg_ctrl
-    quads = np.array([float(np.sum(Pall[i * m:(i + 1) * m] * (sv.gram @ Pall[i * m:(i + 1) * m])))
-                      for i in range(S)])
-    wq = T0s ** (1 - 2 * r)
-    p[lay["wq"]] = wq / max(float(np.sum(wq * quads)), 1e-300)
-    lbg, ubg = np.tile(clo, N), np.tile(cup, N)
-    assert lbg.size == sv.n_g, (lbg.size, sv.n_g)
-    lbx = np.full(sv.n_x, -np.inf)
-    ubx = np.full(sv.n_x, np.inf)
-    for i in range(1, S):                       # given interior velocities: fixed z_1
-        v = prob.vel[i]
-        if v is not None:
-            j = 18 * (i - 1)
-            lbx[j:j + 3] = ubx[j:j + 3] = v * Tref
-    lbx[sv.n_x - S:], ubx[sv.n_x - S:] = 0.05, 20.0
-    return p, lbg, ubg, lbx, ubx
-
-
-def _merge_segments(prob: _Problem, sst: SegStructure, Pseg, Ts):
-    """One C^6 B-spline on ``[0, sum T_i]`` equal to the joined segments.
-
-    The global knots are every segment's knots mapped into its share of the normalised
-    time plus one simple knot at each joint (a degree-d piecewise polynomial that is C^(d-1)
-    at a knot has a B-spline representation with that knot simple), so the joined curve
-    lies in the global spline space up to the joints' residual continuity error; the control
-    points are the least-squares fit of positions with the waypoints and the start/goal
-    derivatives imposed exactly.
-    """
-    d, m = sst.degree, sst.n_seg_ctrl
-    T = float(np.sum(Ts))
-    tau_wp = np.concatenate([[0.0], np.cumsum(Ts) / T])
-    tau_wp[-1] = 1.0
-    kn = sst.knots
-    local_int = kn[d + 1:m]                                           # interior knots
-    interior = []
-    for i in range(sst.n_segments):
-        a, b = tau_wp[i], tau_wp[i + 1]
-        if i:
-            interior.append([a])
-        interior.append(a + (b - a) * local_int)
-    knots = np.concatenate([np.zeros(d + 1), *interior, np.ones(d + 1)])
-    n = knots.size - d - 1
-    # fit samples: d + 2 per span of the global knots
-    brk = np.unique(knots)
-    z = (np.arange(d + 2) + 0.5) / (d + 2)
-    tau_fit = np.concatenate([a + (b - a) * z for a, b in zip(brk[:-1], brk[1:], strict=True)])
-    X = np.zeros((tau_fit.size, 3))
-    seg = np.clip(np.searchsorted(tau_wp, tau_fit, side="right") - 1, 0, sst.n_segments - 1)
-    for i in range(sst.n_segments):
-        sel = seg == i
-        u = (tau_fit[sel] - tau_wp[i]) / (tau_wp[i + 1] - tau_wp[i])
-        X[sel] = basis_matrix(kn, d, u, 0) @ Pseg[i]
-    B = basis_matrix(knots, d, tau_fit, 0)
-    rows, rhs = [], []
-    for i, tw in enumerate(tau_wp):
-        rows.append(basis_matrix(knots, d, [tw], 0)[0])
-        rhs.append(prob.pos[i])
-    for end, Pi, Ti, u in ((0.0, Pseg[0], Ts[0], 0.0), (1.0, Pseg[-1], Ts[-1], 1.0)):
-        for k in range(1, N_XD):
-            rows.append(basis_matrix(knots, d, [end], k)[0])
-            # d^k/dtau^k = (T / T_i)^k d^k/du^k
-            rhs.append(basis_matrix(kn, d, [u], k)[0] @ Pi * (T / Ti) ** k)
-    A = np.array(rows)
-    bvec = np.array(rhs)
-    sc = np.linalg.norm(A, axis=1, keepdims=True)
-    A, bvec = A / sc, bvec / sc
-    nE = A.shape[0]
-    K = np.zeros((n + nE, n + nE))
-    K[:n, :n] = 2 * B.T @ B
-    K[:n, n:] = A.T
-    K[n:, :n] = A
-    sol = np.linalg.lstsq(K, np.vstack([2 * B.T @ X, bvec]), rcond=None)[0][:n]
-    traj = FlatTrajectory(duration=T, degree=d, knots=knots, control_points=sol,
-                          yaw_breaks=tau_wp, yaw_values=prob.yaw)
-    return traj, tau_wp
-
-
-def _solve_segmented(prob: _Problem, T, P, tau_wp, progress, stats):
-    """``min_time`` with the waypoint passage times free (per-segment durations).
-
-    Starts from the single-spline guess split at its waypoints; refines the collocation
-    grid until the merged spline passes the dense check.
-    """
-    opts = prob.opts
-    sps = opts.samples_per_span
-    sst = _seg_structure(prob, sps)
-    Tref = float(T) / sst.n_segments
-    x, T0s = _split_guess(prob, sst, P, T, tau_wp, Tref)
-    last, margins = None, {"nonfinite": (-math.inf, 0.0)}
-    for refinement in range(opts.max_refinements + 1):
-        sst = _seg_structure(prob, sps)
+def _min_time_cascade(prob0, mission, opts, lim, T_lo, progress, stats):
+    """Free-duration ``min_time``: the first strategy whose plan passes the dense check."""
+    out = None
+    tried = []
+    for hessian, o in _min_time_attempts(mission, opts):
+        prob = _Problem(mission, o, lim, o.samples_per_span, hessian)
         t0 = time.perf_counter()
-        sv, cached = get_seg_solver(sst, opts.print_level, opts.max_iter, opts.tol,
-                                    progress is not None)
+        sv, cached = get_solver(prob.structure, o.print_level, o.max_iter, o.tol)
         stats["setup_time_s"] += 0.0 if cached else time.perf_counter() - t0
-        p, lbg, ubg, lbx, ubx = _seg_numbers(prob, sv, sst, T0s, Tref, x)
-        res = solve_raw(sv, p, x, lbx, ubx, lbg, ubg, progress)
-        stats["iterations"] += res["iterations"]
-        stats["solve_time_s"] += res["solve_time_s"]
-        stats["refinements"] = refinement
-        last = res
-        x = res["x"]
-        S, m = sst.n_segments, sst.n_seg_ctrl
-        Pall = np.array(sv.ctrl_fun(x, p))
-        Pseg = [Pall[i * m:(i + 1) * m] for i in range(S)]
-        Ts = T0s * x[sv.n_x - S:]
-        try:
-            traj, tau_out = _merge_segments(prob, sst, Pseg, Ts)
-            margins = _dense_check(prob, traj)
-        except (ValueError, InvalidInputError, np.linalg.LinAlgError):
-            traj, margins = None, {"nonfinite": (-math.inf, 0.0)}
-        if res["status"] not in _SUCCESS:
-            return None, margins, res, tau_wp
-        if traj is not None and _margins_ok(margins, opts.check_tol):
-            return traj, margins, res, tau_out
-        sps *= 2
-    return None, margins, last, tau_wp
+        T, P, tau_wp = _guess_duration(prob, sv.gram, T_lo)
+        T *= o.duration_guess_factor
+        traj, margins, res = _solve_allocation(prob, "min_time", T, P, tau_wp, False,
+                                               progress, stats)
+        tried.append(f"{hessian}/ctrl{o.ctrl_per_segment}: {res['status']}")
+        out = (traj, margins, res, tau_wp)
+        if traj is not None:
+            break
+    stats["strategy"] = tried[-1].split(":")[0]
+    stats["attempts"] = tried
+    return out

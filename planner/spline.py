@@ -96,7 +96,7 @@ def _basis_of_degree(knots: np.ndarray, p: int, tau: np.ndarray) -> np.ndarray:
 
 
 def _basis_derivative(knots: np.ndarray, p: int, tau: np.ndarray, k: int) -> np.ndarray:
-    """``k``-th derivative of the degree-``p`` basis by the derivative recursion
+    r"""``k``-th derivative of the degree-``p`` basis by the derivative recursion
     :math:`B'_{i,p} = p\,[B_{i,p-1}/(t_{i+p}-t_i) - B_{i+1,p-1}/(t_{i+p+1}-t_{i+1})]`."""
     if k == 0:
         return _basis_of_degree(knots, p, tau)

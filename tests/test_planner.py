@@ -32,8 +32,14 @@ def _mission(wps, mode="min_time", duration=None, obstacles=(), limits=LIM, name
                    waypoints=tuple(wps), obstacles=tuple(obstacles), name=name)
 
 
+# an 8-waypoint zigzag, 1.2-1.6 m legs: the multi-waypoint min_time path (exact Hessian)
+WPS8 = tuple(Waypoint(np.array(p)) for p in (
+    (0.0, 0.0, 0.0), (1.2, 0.8, 0.3), (2.4, -0.4, 0.6), (3.4, 0.6, 0.2), (4.6, -0.2, 0.8),
+    (5.4, 1.0, 0.4), (6.6, 0.2, 0.0))) + (Waypoint(np.array([7.6, 0.8, 0.5]), yaw=0.5),)
+
 MISSIONS = {
     "rest_to_rest": lambda: load_example("rest_to_rest"),
+    "eight_waypoints": lambda: _mission(WPS8, name="eight"),
     "waypoints": lambda: _mission(WPS3),
     "fixed_time": lambda: _mission(WPS3, "fixed_time", 6.0),
     "obstacle": lambda: load_example("obstacle"),
@@ -144,7 +150,7 @@ def test_dynamics_residuals_by_finite_differences(results, name):
     assert np.abs(lhs10 - s["M"][mid])[far].max() < 1e-4 * Mscale             # (10)
 
 
-@pytest.mark.parametrize("name", ["rest_to_rest", "waypoints", "obstacle"])
+@pytest.mark.parametrize("name", ["rest_to_rest", "waypoints", "obstacle", "eight_waypoints"])
 def test_min_time_is_at_a_limit(results, name):
     r = results[name]
     e = _effective(r.mission)
@@ -221,3 +227,23 @@ def test_examples_are_listed_and_load():
     assert load_example("aggressive").name == "aggressive"
     with pytest.raises(MissionError, match="allowed: .*rest_to_rest"):
         example_text("nope")
+
+
+def test_eight_waypoints_plan_is_checked_and_deterministic(results):
+    r = results["eight_waypoints"]
+    assert r.success and r.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    # the returned spline passed the planner's dense check at its stated tolerance
+    assert min(r.stats["dense_check_margins"].values()) >= -TOL
+    assert r.stats["attempts"] and r.stats["strategy"].startswith("exact")
+    # waypoints are passed in order, each leg taking a positive time
+    assert np.all(np.diff(r.waypoint_times) > 0) and r.waypoint_times[-1] == r.duration
+    # independent lower bound: between hanging rest states the centre of mass of quadrotor
+    # + load moves as far as the load, D, with |acceleration| <= f_max / m + g, so a
+    # bang-bang move needs T >= 2 sqrt(D / (f_max / m + g)); more than 2 s per 1.2-1.6 m
+    # leg would mean the solve stalled
+    D = np.linalg.norm(WPS8[-1].position - WPS8[0].position)
+    a = r.mission.limits.thrust_upper / VEH.total_mass + VEH.gravity
+    assert 2.0 * math.sqrt(D / a) < r.duration < 2.0 * (len(WPS8) - 1)
+    again = plan(MISSIONS["eight_waypoints"]())
+    assert again.duration == r.duration
+    assert np.array_equal(again.trajectory.control_points, r.trajectory.control_points)
