@@ -334,6 +334,9 @@ class PlanCommand:
                             "against the limits")
         p.add_argument("--verify", action="store_true",
                        help="then verify the trajectory in closed loop (exit 5 if it fails)")
+        p.add_argument("--method", choices=("flat", "collocation"), default="flat",
+                       help="flat: polynomial spline over the flat outputs (default, fast); "
+                            "collocation: full-state direct collocation (eqs. 5-10) baseline")
 
     @staticmethod
     def run(args: argparse.Namespace) -> int:
@@ -353,11 +356,18 @@ class PlanCommand:
             default_out = os.path.splitext(os.path.basename(args.mission))[0] + ".csv"
         csv_path, json_path = _output_paths(args.output or default_out)
         options = _plan_options(mission)
-        from planner.api import plan
+        if args.method == "collocation":
+            from planner.collocation import plan_collocation
+
+            def plan(mission, options, progress=None):
+                return plan_collocation(mission, progress=progress, plan_options=options)
+        else:
+            from planner.api import plan
 
         if not args.quiet:
             info(f"planning {mission.name}: {len(mission.waypoints)} waypoints, "
-                 f"{len(mission.obstacles)} obstacles, {mission.objective.mode}")
+                 f"{len(mission.obstacles)} obstacles, {mission.objective.mode}, "
+                 f"method {args.method}")
         # a progress callback also when quiet: it is the Python code that lets Ctrl-C act
         progress = _progress_printer() if not args.quiet else (lambda *a, **k: None)
         with _exit_on_interrupt():
@@ -505,6 +515,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             traceback.print_exc()
         error(f"simulation failed: {one_line(exc)}")
         return EXIT_VERIFY_FAILED
+    except BrokenPipeError:
+        # stdout closed by the reader (e.g. `slung verify X.csv | head`): not an error
+        try:
+            sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - silence the flush at exit
+        except OSError:
+            pass
+        return EXIT_OK
     except OSError as exc:
         if debug:
             traceback.print_exc()

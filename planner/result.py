@@ -76,7 +76,9 @@ class PlanResult:
         """The sidecar JSON dict of ``shared/spec/interfaces.md``, extended.
 
         Extra keys: ``objective`` (mode, duration, smoothness_order), ``waypoints``
-        (position, time), ``trajectory`` (:meth:`FlatTrajectory.to_dict`), ``name``.
+        (position, time), ``trajectory`` (:meth:`FlatTrajectory.to_dict`), ``name``,
+        ``obstacles`` (center, radius), ``enforced_limits`` (every limit the planner
+        enforced, with its default safety limits) and ``solver.method``.
         """
         m = self.mission
         obj = m.objective
@@ -88,15 +90,58 @@ class PlanResult:
             "solver": {"status": self.status, "success": bool(self.success),
                        "iterations": int(self.stats.get("iterations", 0)),
                        "solve_time_s": float(self.stats.get("solve_time_s", 0.0)),
-                       "objective": float(self.stats.get("objective", math.nan))},
+                       "objective": float(self.stats.get("objective", math.nan)),
+                       "method": "flat_spline"},
             "objective": {"mode": obj.mode,
                           "duration": None if obj.duration is None else float(obj.duration),
                           "smoothness_order": int(obj.smoothness_order)},
             "waypoints": [{"position": [float(v) for v in np.asarray(w.position).reshape(3)],
                            "time": float(t)}
                           for w, t in zip(m.waypoints, self.waypoint_times, strict=True)],
+            "obstacles": [{"center": [float(v) for v in np.asarray(o.center).reshape(3)],
+                           "radius": float(o.radius)} for o in m.obstacles],
+            "enforced_limits": self.enforced_limits(),
             "trajectory": self.trajectory.to_dict(),
         }
+
+    def enforced_limits(self) -> dict:
+        """Every limit the planner enforced (SI; angles in degrees), defaults included.
+
+        ``thrust_lower``/``thrust_upper`` are the bounds after ``control_reserve``;
+        ``tension_min`` is the mission's value or the default fraction of ``m_L g``;
+        ``max_tilt_deg``/``max_cable_angle_deg`` the mission's or the default safety limits.
+        """
+        from .constraints import resolve_limits
+        from .options import PlanOptions
+
+        r = resolve_limits(self.mission, self.options or PlanOptions())
+        out = {"thrust_lower": r.thrust_lower, "thrust_upper": r.thrust_upper,
+               "tension_min": r.tension_min}
+        if r.tilt_deg is not None:
+            out["max_tilt_deg"] = r.tilt_deg
+        if r.cable_deg is not None:
+            out["max_cable_angle_deg"] = r.cable_deg
+        if math.isfinite(r.max_body_rate):
+            out["max_body_rate"] = r.max_body_rate
+        if math.isfinite(r.max_load_speed):
+            out["max_load_speed"] = r.max_load_speed
+        return out
+
+    def verify(self, options=None):
+        """Fly this plan in closed loop in the hybrid simulator (issue 4).
+
+        Parameters
+        ----------
+        options : controllers.verify.VerifyOptions, optional
+            Perturbations (load mass / cable length errors, offsets) and tolerances.
+
+        Returns
+        -------
+        controllers.verify.VerificationReport
+        """
+        from controllers.verify import verify_result
+
+        return verify_result(self, options)
 
     def to_csv(self, path) -> None:
         """Write ``path`` (CSV) and its sidecar JSON via ``planner.csvio``."""
