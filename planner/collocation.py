@@ -98,6 +98,8 @@ import numpy as np
 from dynamics.errors import InfeasibleError, InvalidInputError, SolverError
 from dynamics.models import params_vector, taut_dynamics
 
+from .nlp import ProgressCallback
+
 __all__ = ["CollocationOptions", "CollocationResult", "plan_collocation",
            "collocation_dynamics", "quat_to_rot_ca", "NX", "NV"]
 
@@ -571,44 +573,6 @@ def _min_jerk_inverse(a: float) -> float:
     return 0.5 * (lo + hi)
 
 
-class _IterationCallback(ca.Callback):
-    """Ipopt iteration callback forwarding ``(iteration, objective, inf_pr)`` to a callable."""
-
-    def __init__(self, n_x: int, n_g: int, target, lbg, ubg):
-        ca.Callback.__init__(self)
-        self._sizes = {"x": (n_x, 1), "f": (1, 1), "g": (n_g, 1), "lam_x": (n_x, 1),
-                       "lam_g": (n_g, 1), "lam_p": (0, 1)}
-        self.target, self.lbg, self.ubg = target, lbg, ubg
-        self.iteration = 0
-        self.construct("collocation_progress", {})
-
-    def get_n_in(self):
-        return ca.nlpsol_n_out()
-
-    def get_n_out(self):
-        return 1
-
-    def get_name_in(self, i):
-        return ca.nlpsol_out(i)
-
-    def get_name_out(self, i):
-        return "ret"
-
-    def get_sparsity_in(self, i):
-        return ca.Sparsity.dense(*self._sizes.get(ca.nlpsol_out(i), (0, 1)))
-
-    def eval(self, arg):
-        names = ca.nlpsol_out()
-        gval = np.array(arg[names.index("g")]).ravel()
-        inf_pr = 0.0
-        if gval.size:
-            inf_pr = float(max(0.0, np.max(self.lbg - gval), np.max(gval - self.ubg)))
-        fval = float(np.array(arg[names.index("f")]).ravel()[0])
-        self.target(self.iteration, fval, inf_pr)
-        self.iteration += 1
-        return [0]
-
-
 @dataclass
 class _Context:
     """Mission data shared by every refinement level."""
@@ -954,7 +918,8 @@ def _solve_level(ctx: _Context, n: int, Tg: np.ndarray, guess, progress,
                 "error_on_fail": False}
     cb = None
     if progress is not None:
-        cb = _IterationCallback(w.numel(), gg.numel(), progress, lbg_a, ubg_a)
+        cb = ProgressCallback(w.numel(), gg.numel(), name="collocation_progress")
+        cb.target, cb.lbg, cb.ubg = progress, lbg_a, ubg_a
         nlp_opts["iteration_callback"] = cb
         nlp_opts["iteration_callback_ignore_errors"] = True
     solver = ca.nlpsol("collocation", "ipopt", {"x": w, "f": J, "g": gg}, nlp_opts)

@@ -454,10 +454,14 @@ class _SampleHessian(ca.Callback):
         return 0
 
 
-class _ProgressCallback(ca.Callback):
-    """Ipopt iteration callback forwarding (iteration, objective, inf_pr) to ``target``."""
+class ProgressCallback(ca.Callback):
+    """Ipopt iteration callback forwarding ``(iteration, objective, inf_pr)`` to ``target``.
 
-    def __init__(self, n_x: int, n_g: int):
+    ``inf_pr`` is the largest violation of ``lbg <= g <= ubg`` (set ``lbg``/``ubg`` to get
+    it; 0 otherwise). Shared by the flat planner and the collocation baseline.
+    """
+
+    def __init__(self, n_x: int, n_g: int, name: str = "slung_progress"):
         ca.Callback.__init__(self)
         self._sizes = {"x": (n_x, 1), "f": (1, 1), "g": (n_g, 1), "lam_x": (n_x, 1),
                        "lam_g": (n_g, 1), "lam_p": (0, 1)}
@@ -465,7 +469,7 @@ class _ProgressCallback(ca.Callback):
         self.lbg = None
         self.ubg = None
         self.iteration = 0
-        self.construct("slung_progress", {})
+        self.construct(name, {})
 
     def get_n_in(self):
         return ca.nlpsol_n_out()
@@ -513,7 +517,7 @@ def get_solver(st: Structure, print_level: int, max_iter: int, tol: float,
     key = (st, print_level, max_iter, tol)
     if key in _SOLVERS:
         return _SOLVERS[key], True
-    cb = _ProgressCallback(3 * st.n_ctrl + 1, _n_g(st))
+    cb = ProgressCallback(3 * st.n_ctrl + 1, _n_g(st))
     sv = _build(st, print_level, max_iter, tol, cb)
     sv.callback = cb
     _SOLVERS[key] = sv
