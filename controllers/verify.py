@@ -148,6 +148,29 @@ class VerifyOptions:
         return VerifyOptions(**d)
 
 
+#: Largest load-position misfit (m) accepted when a CSV without an exact spline is fitted:
+#: 5 mm is a tenth of the 5 cm default tracking tolerance, so the fit cannot hide a failure
+#: (the misfit is printed; a flat plan's own CSV fits to ~1e-9 m).
+FIT_TOLERANCE = 5e-3
+
+
+def _trajectory_from_samples(samples: Mapping, path: str):
+    """C^6 least-squares fit of the CSV rows (sidecar without ``trajectory``, e.g. collocation)."""
+    import sys
+
+    from planner.trajectory import FlatTrajectory
+
+    traj, misfit = FlatTrajectory.fit_samples(samples["t"], samples["xL"], samples["vL"],
+                                              samples["aL"], samples["psi"])
+    if misfit > FIT_TOLERANCE:
+        raise TrajectoryFileError(
+            f"{path}: no exact 'trajectory' in the sidecar and a C^6 spline fit of the CSV misses "
+            f"x_L by {misfit * 1e3:.3g} mm (> {FIT_TOLERANCE * 1e3:g} mm); cannot verify it")
+    print(f"slung: note: {path} has no exact spline; verifying against a C^6 least-squares fit "
+          f"of its rows (max misfit {misfit * 1e3:.3g} mm)", file=sys.stderr)
+    return traj
+
+
 @dataclass(frozen=True, eq=False)
 class VerificationReport:
     """Result of :func:`verify` (frozen).
@@ -453,18 +476,23 @@ def _trajectory_from_sidecar(sidecar: Mapping, path: str):
 def verify_file(csv_path, options: VerifyOptions | None = None) -> VerificationReport:
     """Verify a trajectory file ``OUT.csv`` (+ ``OUT.json`` sidecar).
 
-    The trajectory is rebuilt exactly from the sidecar's ``"trajectory"`` entry; the vehicle
-    and thrust limits come from the sidecar.
+    The trajectory is rebuilt exactly from the sidecar's ``"trajectory"`` entry; without one
+    (a CSV of another tool, or ``slung plan --method collocation``) it is a C^6
+    least-squares fit of the CSV rows (:meth:`FlatTrajectory.fit_samples`, misfit at most
+    :data:`FIT_TOLERANCE`, printed on stderr). The vehicle and limits come from the sidecar.
 
     Raises
     ------
     TrajectoryFileError
-        Missing or malformed files, or no ``"trajectory"`` entry.
+        Missing or malformed files, or a CSV that no C^6 spline fits.
     """
     from planner.csvio import read_trajectory_files
 
     tf = read_trajectory_files(csv_path)
-    traj = _trajectory_from_sidecar(tf.sidecar, str(csv_path))
+    if isinstance(tf.sidecar, Mapping) and tf.sidecar.get("trajectory") is None:
+        traj = _trajectory_from_samples(tf.samples, str(csv_path))
+    else:
+        traj = _trajectory_from_sidecar(tf.sidecar, str(csv_path))
     return verify(traj, tf.vehicle, options, limits=tf.sidecar.get("limits"),
                   planned_samples=tf.samples)
 

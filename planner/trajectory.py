@@ -17,7 +17,7 @@ import numpy as np
 
 from dynamics.errors import TrajectoryFileError
 
-from .spline import basis_stack, yaw_profile
+from .spline import basis_matrix, basis_stack, clamped_uniform_knots, derivative_gram, yaw_profile
 
 __all__ = ["FlatTrajectory"]
 
@@ -116,6 +116,54 @@ class FlatTrajectory:
         from dynamics.flatness import FlatnessMap
 
         return FlatnessMap(params).at(self, t)
+
+    @classmethod
+    def fit_samples(cls, t, xL, vL, aL, psi, *, degree: int = 7,
+                    rows_per_ctrl: int = 3,
+                    snap_weight: float = 1e-10) -> tuple["FlatTrajectory", float]:
+        r"""Least-squares C^6 spline through sampled load states (for CSVs of other tools).
+
+        Fits a clamped B-spline of ``degree`` with about one control point per
+        ``rows_per_ctrl`` rows to :math:`x_L, v_L, a_L` (each weighted by :math:`T^k`, so
+        the three residuals are in metres of normalised time), with a small snap penalty
+        ``snap_weight * rows * tr(P^T G_4 P)`` so that data that is not C^6 (e.g. a
+        collocation plan, whose acceleration has kinks) does not produce wild 5th/6th
+        derivatives (measured: the collocation rest-to-rest CSV diverged in closed loop
+        without it, flew to 7.7 mm with it); yaw must be constant.
+
+        Returns
+        -------
+        (FlatTrajectory, float)
+            The spline and its largest position misfit on the samples, m.
+
+        Raises
+        ------
+        TrajectoryFileError
+            Too few rows, a time grid not starting at 0, or a time-varying yaw.
+        """
+        t = np.asarray(t, dtype=float)
+        if t.size < 4 * (degree + 1) or t[0] != 0.0 or not t[-1] > 0:
+            raise TrajectoryFileError(
+                f"cannot fit a degree-{degree} spline to {t.size} rows (need >= "
+                f"{4 * (degree + 1)} rows from t = 0)")
+        psi = np.asarray(psi, dtype=float)
+        if np.ptp(psi) > 1e-9:
+            raise TrajectoryFileError(
+                "cannot rebuild a time-varying yaw from the CSV: the sidecar needs the exact "
+                "'trajectory' entry written by 'slung plan'")
+        T = float(t[-1])
+        n = max(degree + 1, t.size // rows_per_ctrl)
+        knots = clamped_uniform_knots(n, degree)
+        tau = t / T
+        A = np.vstack([basis_matrix(knots, degree, tau, k) for k in range(3)])
+        Y = np.vstack([np.asarray(xL, float), np.asarray(vL, float) * T,
+                       np.asarray(aL, float) * T ** 2])
+        G = derivative_gram(knots, degree, 4)
+        P = np.linalg.solve(A.T @ A + snap_weight * A.shape[0] * G, A.T @ Y)
+        traj = cls(duration=T, degree=degree, knots=knots, control_points=P,
+                   yaw_breaks=np.array([0.0, 1.0]), yaw_values=np.array([psi[0], psi[0]]))
+        misfit = float(np.max(np.abs(basis_matrix(knots, degree, tau, 0) @ P - xL)))
+        return traj, misfit
 
     # ------------------------------------------------------------ serialisation ---------
     def to_dict(self) -> dict:

@@ -99,12 +99,22 @@ def test_cli_verify(planned, tmp_path, capsys):
     assert main(["verify", str(csv), "--load-mass-error", "-2"]) == 3
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "load_mass_error" in err
-    # a sidecar without the exact trajectory cannot be verified: invalid input, one line
+    # without the exact trajectory the rows are fitted (tests/test_verify_fit.py); rows
+    # that no C^6 spline with constant yaw fits cannot be verified: invalid input, one line
     side = json.loads(csv.with_suffix(".json").read_text())
     del side["trajectory"]
     csv.with_suffix(".json").write_text(json.dumps(side))
+    lines = csv.read_text().splitlines()
+    col = lines[0].split(",").index("psi")
+    rows = [lines[0]]
+    for i, line in enumerate(lines[1:]):
+        cells = line.split(",")
+        cells[col] = repr(1e-3 * i)
+        rows.append(",".join(cells))
+    csv.write_text("\n".join(rows) + "\n")
     assert main(["verify", str(csv)]) == 3
-    assert "'trajectory'" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "'trajectory'" in err
 
 
 def test_report_metrics_consistent_with_simulation():

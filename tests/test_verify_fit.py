@@ -1,0 +1,64 @@
+"""Verification of trajectory CSVs whose sidecar has no exact spline (other tools, collocation)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from planner.cli import main
+from planner.csvio import read_trajectory_files
+from planner.trajectory import FlatTrajectory
+
+
+@pytest.fixture(scope="module")
+def flat_csv(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fit")
+    assert main(["plan", "--example", "rest_to_rest", "-o", str(d / "r.csv"), "--quiet"]) == 0
+    return d / "r.csv"
+
+
+def test_fit_reproduces_an_exact_spline(flat_csv):
+    """A flat plan's own CSV rows determine its spline: the fit matches it closely.
+
+    Tolerances: positions to 1e-5 m (measured 1.5e-6 m: the small snap penalty of the fit
+    pulls it off the data by that much; 1e-5 m is 5000x below the 5 cm tracking tolerance)
+    and accelerations to 1e-2 m/s^2 (the highest derivatives are less determined by 10 ms
+    rows, so only low orders are held tight).
+    """
+    tf = read_trajectory_files(flat_csv)
+    s = tf.samples
+    fit, misfit = FlatTrajectory.fit_samples(s["t"], s["xL"], s["vL"], s["aL"], s["psi"])
+    exact = FlatTrajectory.from_dict(tf.sidecar["trajectory"])
+    assert misfit < 1e-5
+    t = np.linspace(0, exact.duration, 501)
+    a, _ = fit.flat_derivatives(t)
+    b, _ = exact.flat_derivatives(t)
+    assert np.max(np.abs(a[:, :, 0] - b[:, :, 0])) < 1e-5
+    assert np.max(np.abs(a[:, :, 2] - b[:, :, 2])) < 1e-2
+
+
+def test_verify_without_spline_uses_the_fit(flat_csv, tmp_path, capsys):
+    csv = tmp_path / "nospline.csv"
+    csv.write_bytes(flat_csv.read_bytes())
+    side = json.loads(flat_csv.with_suffix(".json").read_text())
+    del side["trajectory"]
+    csv.with_suffix(".json").write_text(json.dumps(side))
+    assert main(["verify", str(csv)]) == 0
+    err = capsys.readouterr().err
+    assert "no exact spline" in err and "misfit" in err
+
+
+def test_verify_a_collocation_plan(tmp_path, capsys):
+    out = tmp_path / "c.csv"
+    assert main(["plan", "--example", "rest_to_rest", "--method", "collocation", "-o", str(out),
+                 "--quiet"]) == 0
+    assert json.loads(out.with_suffix(".json").read_text())["solver"]["method"] == "collocation"
+    assert main(["verify", str(out)]) == 0
+    assert "verification PASSED" in capsys.readouterr().out
+
+
+def test_time_varying_yaw_cannot_be_fitted():
+    t = np.linspace(0, 1, 100)
+    z = np.zeros((100, 3))
+    with pytest.raises(ValueError, match="time-varying yaw"):
+        FlatTrajectory.fit_samples(t, z, z, z, np.linspace(0, 1, 100))
