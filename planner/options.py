@@ -36,7 +36,8 @@ class PlanOptions:
         default 8: the min-time optimum rides its limits over whole intervals and a sparser
         grid lets the spline bulge past them between samples.
     dense_dt : float
-        Step (s) of the exact post-solve check of every constraint, default 0.005 (<= 0.01).
+        Step (s) of the exact post-solve check of every constraint, default 0.002 (<= 0.01);
+        at 5 ms one of 200 random missions slipped a 0.27 % body-rate overshoot between checks.
     check_tol : float
         Relative tolerance of that check (of the limit's scale), default 1e-3.
     max_refinements : int
@@ -76,7 +77,7 @@ class PlanOptions:
     degree: int = 7
     ctrl_per_segment: int = 6
     samples_per_span: int = 8
-    dense_dt: float = 0.005
+    dense_dt: float = 0.002
     check_tol: float = 1e-3
     max_refinements: int = 3
     backoff: float = 5e-3
