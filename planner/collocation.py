@@ -99,6 +99,7 @@ from dynamics.errors import InfeasibleError, InvalidInputError, SolverError
 from dynamics.models import params_vector, taut_dynamics
 
 from .nlp import ProgressCallback
+from .options import _LINEAR_SOLVERS, _check
 
 __all__ = ["CollocationOptions", "CollocationResult", "plan_collocation",
            "collocation_dynamics", "quat_to_rot_ca", "NX", "NV"]
@@ -116,12 +117,6 @@ I_F = 19
 I_M = slice(20, 23)
 
 _SCHEMES = ("legendre",)
-_LINEAR_SOLVERS = ("mumps",)
-
-
-def _check(cond: bool, msg: str) -> None:
-    if not cond:
-        raise InvalidInputError(msg)
 
 
 @dataclass(frozen=True)
