@@ -99,7 +99,7 @@ from dynamics.errors import InfeasibleError, InvalidInputError, SolverError
 from dynamics.models import params_vector, taut_dynamics
 
 from .nlp import ProgressCallback
-from .options import _LINEAR_SOLVERS, _check
+from .options import _LINEAR_SOLVERS, _check, validated_replace
 
 __all__ = ["CollocationOptions", "CollocationResult", "plan_collocation",
            "collocation_dynamics", "quat_to_rot_ca", "NX", "NV"]
@@ -225,12 +225,7 @@ class CollocationOptions:
 
     def replace(self, **changes) -> "CollocationOptions":
         """A validated copy with some options changed (unknown names raise)."""
-        names = {f.name for f in fields(self)}
-        bad = [k for k in changes if k not in names]
-        if bad:
-            raise InvalidInputError(
-                f"unknown option {bad[0]!r}; allowed: {', '.join(sorted(names))}")
-        return replace(self, **changes)
+        return validated_replace(self, changes)
 
 
 # ------------------------------------------------------------------ symbolic model ----------

@@ -13,6 +13,19 @@ __all__ = ["PlanOptions"]
 _LINEAR_SOLVERS = ("mumps",)
 
 
+def validated_replace(options, changes: dict):
+    """A validated copy of the options dataclass ``options`` with ``changes`` applied.
+
+    Unknown names raise :class:`InvalidInputError` listing the allowed ones.
+    """
+    names = {f.name for f in fields(options)}
+    bad = [k for k in changes if k not in names]
+    if bad:
+        raise InvalidInputError(
+            f"unknown option {bad[0]!r}; allowed: {', '.join(sorted(names))}")
+    return replace(options, **changes)
+
+
 def _check(cond: bool, msg: str) -> None:
     if not cond:
         raise InvalidInputError(msg)
@@ -148,9 +161,4 @@ class PlanOptions:
 
     def replace(self, **changes) -> "PlanOptions":
         """A validated copy with some options changed (unknown names raise)."""
-        names = {f.name for f in fields(self)}
-        bad = [k for k in changes if k not in names]
-        if bad:
-            raise InvalidInputError(
-                f"unknown option {bad[0]!r}; allowed: {', '.join(sorted(names))}")
-        return replace(self, **changes)
+        return validated_replace(self, changes)
