@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import sys
 
-# before casadi is imported anywhere: single-threaded linear algebra (see benchmarks.cli)
+# before casadi is imported anywhere: single-threaded linear algebra (see slung.cli.bench)
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
@@ -14,8 +14,8 @@ def main(argv=None) -> int:
     """Entry point; typed errors become one line on stderr (exit 3 input, 4 solver)."""
     import argparse
 
-    from benchmarks.cli import _add_arguments, run
     from dynamics.errors import InvalidInputError, SlungError
+    from slung.cli.bench import _add_arguments, run
 
     parser = argparse.ArgumentParser(prog="python -m benchmarks",
                                      description="slung benchmarks (flat vs collocation)")

@@ -51,7 +51,7 @@ class Case:
 
 def standard_cases(names=None) -> list[Case]:
     """The method-comparison cases (all of :data:`STANDARD_CASES`, or those named)."""
-    from planner.examples import load_example
+    from slung.io.examples import load_example
 
     names = list(STANDARD_CASES) if names is None else list(names)
     out = []
@@ -73,7 +73,7 @@ def scaling_mission(n_waypoints: int):
     linearly with the number of waypoints while the per-segment difficulty stays the same.
     Vehicle and limits as the bundled ``waypoints_3d`` example (|Omega| <= 12 rad/s).
     """
-    from planner.mission import mission_from_dict
+    from slung.io.mission_toml import mission_from_dict
 
     if isinstance(n_waypoints, bool) or not isinstance(n_waypoints, int) or n_waypoints < 2:
         raise InvalidInputError(f"n_waypoints must be an integer >= 2, got {n_waypoints!r}")

@@ -403,7 +403,7 @@ def collocation_mesh_study(intervals=(12, 24, 48), time_limit: float = 120.0,
     as the mesh is refined; the flat planner's duration is fixed by its spline space.
     """
     from planner.collocation import CollocationOptions, plan_collocation
-    from planner.examples import load_example
+    from slung.io.examples import load_example
 
     mission = load_example("rest_to_rest")
     rows = []

@@ -12,7 +12,7 @@ The hierarchy is small on purpose:
   carries the solver status and the worst constraint violation.
 - :class:`SimulationError` (also a ``RuntimeError``) -- a simulation could not run.
 
-The command line maps these onto distinct exit codes (see ``planner.cli``).
+The command line maps these onto distinct exit codes (see ``slung.cli``).
 """
 
 from __future__ import annotations

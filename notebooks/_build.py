@@ -218,9 +218,9 @@ import dataclasses
 import time
 
 from dynamics.errors import SlungError
-from planner import plotting
+from slung import viz as plotting
 from planner.api import plan
-from planner.examples import list_examples, load_example
+from slung.io.examples import list_examples, load_example
 
 
 def example_names():
@@ -411,7 +411,7 @@ from dynamics.params import VehicleParams
 from dynamics.references import CircularLoadTrajectory
 from dynamics.simulate import simulate
 from dynamics.state import taut_state
-from planner import plotting
+from slung import viz as plotting
 
 
 def rot_y(angle):
@@ -511,16 +511,16 @@ show(fig, "control_flip_derivatives.png")
 ## Verifying a planned aggressive trajectory with a wrong load mass
 
 The minimum-time plan of the built-in `aggressive` mission rides the reserved thrust bounds,
-the tilt and cable-angle limits.  `controllers.verify.verify_result` flies it in closed loop
+the tilt and cable-angle limits.  `slung.verify.verify_result` flies it in closed loop
 with the hybrid controller on a vehicle whose load is 20 % heavier than the planner and the
 controller assume (`load_mass_error=0.2`), with thrust saturation at the mission's limits.
 The controller has no integral action, so a heavier load leaves a tracking error; the tolerance
 on the load position error here is 0.2 m (`max_error`, our choice for this demonstration).
 """),
     code("""
-from controllers.verify import VerifyOptions, verify_result
+from slung.verify import VerifyOptions, verify_result
 from planner.api import plan
-from planner.examples import load_example
+from slung.io.examples import load_example
 
 plan_result = plan(load_example("aggressive"))
 print(f"planned {plan_result.mission.name}: {plan_result.duration:.3f} s ({plan_result.status})")
@@ -530,7 +530,7 @@ nominal = verify_result(plan_result, VerifyOptions(max_error=0.2))
 print(f"nominal load mass: max error {nominal.metrics['load_error_max'] * 1e3:.1f} mm; "
       f"+20 %: {report.metrics['load_error_max'] * 1e3:.1f} mm")
 
-from controllers.plotting import tracking_error_figure
+from slung.viz import tracking_error_figure
 
 show(tracking_error_figure(report), "control_verify_aggressive.png")
 """),

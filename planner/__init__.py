@@ -1,13 +1,13 @@
-"""slung.planner -- missions, the spline NLP planner, trajectory files and the CLI.
+"""planner -- the problem (mission, limits) and the two planning methods.
 
-The public names below are imported lazily (PEP 562), so ``import planner`` and
-``slung --help`` stay fast and do not load casadi until a plan is requested::
+- :mod:`planner.mission`     -- validated mission dataclasses (the problem);
+- :mod:`planner.limits`      -- THE table of limits: key, default, formula, scale;
+- :mod:`planner.api`         -- :func:`plan`: the flat-output spline NLP (Ipopt);
+- :mod:`planner.collocation` -- the full-state collocation baseline;
+- :mod:`planner.result`      -- :class:`PlanResult`, the one result type of both.
 
-    from planner import load_mission, plan
-    result = plan(load_mission("mission.toml"))
-    result.to_csv("out.csv")           # out.csv + out.json
-
-See ``shared/spec/interfaces.md`` for the file formats.
+The public names are imported lazily (PEP 562) so that ``import planner`` does not
+load casadi. Reading and writing files is the application layer's (``slung.io``).
 """
 
 from __future__ import annotations
@@ -15,22 +15,15 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-__version__ = "0.1.0"
-
 # public name -> submodule that defines it
 _LAZY = {
     "Mission": "mission", "Limits": "mission", "Objective": "mission", "Waypoint": "mission",
-    "Obstacle": "mission", "load_mission": "mission", "mission_from_toml_string": "mission",
-    "mission_from_dict": "mission", "mission_to_dict": "mission",
-    "mission_to_toml_string": "mission",
-    "CSV_COLUMNS": "csvio", "TrajectoryFile": "csvio", "write_trajectory_files": "csvio",
-    "read_trajectory_files": "csvio",
+    "Obstacle": "mission", "mission_from_dict": "mission", "mission_to_dict": "mission",
     "plan": "api", "PlanResult": "api",
     "PlanOptions": "options",
-    "list_examples": "examples", "example_text": "examples", "load_example": "examples",
 }
 
-__all__ = sorted(_LAZY) + ["__version__"]
+__all__ = sorted(_LAZY)
 
 
 def __getattr__(name: str) -> Any:

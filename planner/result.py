@@ -126,25 +126,3 @@ class PlanResult:
         if math.isfinite(r.max_load_speed):
             out["max_load_speed"] = r.max_load_speed
         return out
-
-    def verify(self, options=None):
-        """Fly this plan in closed loop in the hybrid simulator (issue 4).
-
-        Parameters
-        ----------
-        options : controllers.verify.VerifyOptions, optional
-            Perturbations (load mass / cable length errors, offsets) and tolerances.
-
-        Returns
-        -------
-        controllers.verify.VerificationReport
-        """
-        from controllers.verify import verify_result
-
-        return verify_result(self, options)
-
-    def to_csv(self, path) -> None:
-        """Write ``path`` (CSV) and its sidecar JSON via ``planner.csvio``."""
-        from .csvio import write_trajectory_files
-
-        write_trajectory_files(path, self.samples(), self.sidecar())

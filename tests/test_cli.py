@@ -14,8 +14,8 @@ import pytest
 
 import planner.api
 from dynamics.errors import InfeasibleError, SimulationError, SolverError
-from planner import cli
-from planner.csvio import CSV_COLUMNS, read_trajectory_files
+from slung import cli
+from slung.io.trajectory_files import CSV_COLUMNS, read_trajectory_files
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -71,7 +71,11 @@ def test_help_and_version(capsys):
     for name in ("plan", "examples", "exit codes"):
         assert name in out
     rc, out, err = run(["--version"], capsys)
-    assert rc == 0 and out.strip() == "slung 0.1.0"
+    import importlib.metadata
+
+    import slung
+    assert rc == 0 and out.strip() == f"slung {slung.__version__}"
+    assert importlib.metadata.version("slung") == slung.__version__   # one version string
     rc, out, err = run(["plan", "--help"], capsys)
     assert rc == 0 and "--example" in out and "--verify" in out and "--debug" in out
 
@@ -115,7 +119,7 @@ def test_list_examples(capsys):
     rc, out, err = run(["examples"], capsys)
     assert rc == 0
     names = [ln.split()[0] for ln in out.splitlines()]
-    from planner.examples import list_examples
+    from slung.io.examples import list_examples
     assert names == list(list_examples()) and "rest_to_rest" in names
     rc2, out2, _ = run(["plan", "--list-examples"], capsys)
     assert rc2 == 0 and out2 == out
@@ -205,10 +209,10 @@ class _FakeCommand:
 
 
 def test_registry_entries(capsys, monkeypatch):
-    monkeypatch.setattr(cli, "COMMANDS", cli.COMMANDS + ("no_such_pkg.cli", _FakeCommand))
+    monkeypatch.setattr(cli, "COMMANDS", cli.COMMANDS + (_FakeCommand,))
     _FakeCommand.calls.clear()
     rc, out, err = run(["--help"], capsys)
-    assert rc == 0 and "fake" in out and "fake2" in out  # missing module silently skipped
+    assert rc == 0 and "fake" in out and "fake2" in out
     assert run(["fake", "3"], capsys)[0] == 0
     assert run(["fake", "5", "--debug"], capsys)[0] == 5
     assert run(["fake2", "--flag"], capsys)[0] == 0
@@ -216,6 +220,14 @@ def test_registry_entries(capsys, monkeypatch):
     assert _FakeCommand.calls[1].debug is True
     rc, out, err = run(["fake", "notint"], capsys)
     assert rc == 2 and "invalid int value" in error_line(err)
+
+
+def test_registry_missing_module_is_an_error(capsys, monkeypatch):
+    """A subcommand whose module cannot be imported fails loudly, never silently missing."""
+    monkeypatch.setattr(cli, "COMMANDS", cli.COMMANDS + ("no_such_pkg.cli",))
+    rc, out, err = run(["--help"], capsys)
+    assert rc == 1
+    assert "command module 'no_such_pkg.cli' failed to load: ModuleNotFoundError" in error_line(err)
 
 
 def test_registry_broken_module_is_an_error(capsys, monkeypatch):
@@ -232,7 +244,7 @@ def test_registry_broken_module_is_an_error(capsys, monkeypatch):
 
 
 def test_help_does_not_import_casadi():
-    code = ("import sys; from planner import cli; rc = cli.main(['--help']); "
+    code = ("import sys; from slung import cli; rc = cli.main(['--help']); "
             "assert 'casadi' not in sys.modules, 'casadi imported'; "
             "assert 'matplotlib' not in sys.modules, 'matplotlib imported'")
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
@@ -246,12 +258,13 @@ def test_help_does_not_import_casadi():
 
 def _slung_cmd():
     exe = shutil.which("slung", path=os.path.dirname(sys.executable)) or shutil.which("slung")
-    return [exe] if exe else [sys.executable, "-m", "planner.cli"]
+    return [exe] if exe else [sys.executable, "-m", "slung.cli"]
 
 
 def test_entry_point_subprocess(tmp_path):
     r = subprocess.run(_slung_cmd() + ["--version"], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 0 and r.stdout.strip() == "slung 0.1.0"
+    import slung
+    assert r.returncode == 0 and r.stdout.strip() == f"slung {slung.__version__}"
     bad = tmp_path / "bad.toml"
     bad.write_text(MISSION.replace("thrust_max = 12.0", "thrust_max = -12.0"))
     r = subprocess.run(_slung_cmd() + ["plan", str(bad), "-o", str(tmp_path / "o.csv")],
@@ -263,7 +276,7 @@ def test_entry_point_subprocess(tmp_path):
 
 
 def test_module_entry_point_subprocess(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "planner.cli", "plan", str(tmp_path / "x.toml")],
+    r = subprocess.run([sys.executable, "-m", "slung.cli", "plan", str(tmp_path / "x.toml")],
                        capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert r.returncode == 3
     assert r.stderr.strip() == f"slung: error: {tmp_path / 'x.toml'}: mission file not found"

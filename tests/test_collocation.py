@@ -17,8 +17,9 @@ import pytest
 from dynamics.errors import InvalidInputError, SolverError
 from planner.collocation import CollocationOptions, plan_collocation
 from planner.constraints import check_samples, resolve_limits
-from planner.mission import mission_from_dict
 from planner.options import PlanOptions
+from slung.io.mission_toml import mission_from_dict
+from slung.io.trajectory_files import write_plan
 
 VEHICLE = {"quad_mass": 0.5, "load_mass": 0.087, "cable_length": 1.0,
            "inertia": [2.32e-3, 2.32e-3, 4e-3]}
@@ -172,7 +173,7 @@ def test_dynamics_residuals_and_order(wp_fixed):
 
 
 def test_sidecar_and_csv(tmp_path, wp_fixed):
-    from planner.csvio import read_trajectory_files
+    from slung.io.trajectory_files import read_trajectory_files
 
     res = wp_fixed[12]
     sc = res.sidecar()
@@ -181,7 +182,7 @@ def test_sidecar_and_csv(tmp_path, wp_fixed):
     assert sc["duration"] == res.duration
     json.dumps(sc)
     path = tmp_path / "coll.csv"
-    res.to_csv(path)
+    write_plan(res, path)
     tf = read_trajectory_files(path)
     assert tf.duration == pytest.approx(res.duration)
 

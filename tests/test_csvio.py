@@ -12,8 +12,8 @@ from dynamics.errors import InvalidInputError, TrajectoryFileError
 from dynamics.flatness import FlatnessMap
 from dynamics.params import VehicleParams
 from dynamics.references import CircularLoadTrajectory
-from planner import csvio
-from planner.csvio import (
+from slung.io import trajectory_files as csvio
+from slung.io.trajectory_files import (
     CSV_COLUMNS,
     EXTENSION_ORDER,
     TrajectoryFile,

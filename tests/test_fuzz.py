@@ -17,8 +17,8 @@ from dynamics.errors import InvalidInputError, MissionError, TrajectoryFileError
 from dynamics.flatness import FlatnessMap
 from dynamics.params import VehicleParams
 from dynamics.references import CircularLoadTrajectory
-from planner.csvio import read_trajectory_files, write_trajectory_files
-from planner.mission import load_mission, mission_from_dict, mission_from_toml_string
+from slung.io.mission_toml import load_mission, mission_from_dict, mission_from_toml_string
+from slung.io.trajectory_files import read_trajectory_files, write_trajectory_files
 
 N_CASES = 300
 

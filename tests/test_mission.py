@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import math
 
 import numpy as np
@@ -9,8 +10,8 @@ import pytest
 
 from dynamics.errors import InvalidInputError, MissionError
 from dynamics.params import VehicleParams
-from planner import cli
-from planner.mission import (
+from slung import cli
+from slung.io.mission_toml import (
     HOVER_CLEARANCE,
     Limits,
     Mission,
@@ -412,7 +413,7 @@ def test_moving_start_skips_hover_volume_check():
 
 
 def test_builtin_examples_parse():
-    ex = pytest.importorskip("planner.examples")
+    ex = importlib.import_module("slung.io.examples")
     if not hasattr(ex, "list_examples"):
         pytest.skip("planner/examples.py not written yet")
     names = ex.list_examples()

@@ -16,9 +16,9 @@ import pytest
 from dynamics.errors import InfeasibleError, InvalidInputError, MissionError
 from dynamics.params import VehicleParams
 from planner.api import PlanOptions, plan
-from planner.examples import example_text, list_examples, load_example
-from planner.mission import Limits, Mission, Objective, Obstacle, Waypoint
 from planner.trajectory import FlatTrajectory
+from slung.io.examples import example_text, list_examples, load_example
+from slung.io.mission_toml import Limits, Mission, Objective, Obstacle, Waypoint
 
 VEH = VehicleParams.reference()
 LIM = Limits(thrust_min=0.5, thrust_max=12.0, tension_min=0.0, control_reserve=0.1)

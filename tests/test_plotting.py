@@ -1,9 +1,10 @@
 """planner/plotting.py and the ``slung plot`` / ``slung animate`` subcommands.
 
 The trajectory used here is eq. (46) (A_x = 1, A_y = 1.5, T0 = 3 s, half a period) through
-the flatness map, written as a real OUT.csv + OUT.json pair with planner.csvio.
+the flatness map, written as a real OUT.csv + OUT.json pair with slung.io.trajectory_files.
 """
 
+import importlib
 import os
 import shutil
 import subprocess
@@ -18,7 +19,7 @@ from dynamics.errors import InvalidInputError
 from dynamics.flatness import FlatnessMap
 from dynamics.params import VehicleParams
 from dynamics.references import CircularLoadTrajectory
-from planner import plotting as pl
+from slung import viz as pl
 
 P = VehicleParams.reference()
 LIMITS = {"thrust_min": 0.5, "thrust_max": 12.0, "tension_min": 0.2, "control_reserve": 0.1,
@@ -45,7 +46,7 @@ def sidecar():
 
 @pytest.fixture
 def csv_file(tmp_path, samples, sidecar):
-    csvio = pytest.importorskip("planner.csvio")
+    csvio = importlib.import_module("slung.io.trajectory_files")
     keys = ("t", "xL", "vL", "aL", "xQ", "vQ", "q", "omega", "R", "Omega", "f", "M",
             "tension", "psi")
     path = tmp_path / "traj.csv"
@@ -62,7 +63,7 @@ def test_normalize_limits_reserved_bounds():
     d = pl.normalize_limits(LIMITS)
     assert d["thrust_lower"] == pytest.approx(0.5 + 0.1 * 11.5)
     assert d["thrust_upper"] == pytest.approx(12.0 - 0.1 * 11.5)
-    mission = pytest.importorskip("planner.mission")
+    mission = importlib.import_module("slung.io.mission_toml")
     lim = mission.Limits(thrust_min=0.5, thrust_max=12.0, control_reserve=0.2)
     d2 = pl.normalize_limits(lim)
     assert d2["thrust_upper"] == pytest.approx(lim.thrust_upper)
@@ -276,7 +277,7 @@ def test_animate_bad_input(tmp_path, samples):
 
 # --------------------------------------------------------------------------- CLI
 def _main():
-    cli = pytest.importorskip("planner.cli")
+    cli = importlib.import_module("slung.cli")
     return cli.main
 
 

@@ -27,8 +27,8 @@ from hypothesis import strategies as st
 
 from dynamics.errors import InfeasibleError, MissionError, SolverError
 from planner.api import plan
-from planner.mission import mission_from_dict
 from planner.options import PlanOptions
+from slung.io.mission_toml import mission_from_dict
 
 N_EXAMPLES = int(os.environ.get("SLUNG_PROPERTY_EXAMPLES", "15"))
 _LOG = os.environ.get("SLUNG_PROPERTY_LOG")  # optional: one outcome line per mission

@@ -1,4 +1,4 @@
-"""Closed-loop verification (controllers.verify, ``slung verify``).
+"""Closed-loop verification (slung.verify, ``slung verify``).
 
 Tolerances:
 - ``PLANNED_MAX_ERR`` = 5 cm: the brief's figure for planned missions with exact parameters
@@ -13,10 +13,11 @@ import json
 import numpy as np
 import pytest
 
-from controllers.verify import VerificationReport, VerifyOptions, verify, verify_file
 from dynamics.errors import InvalidInputError
 from dynamics.params import VehicleParams
 from dynamics.references import CircularLoadTrajectory
+from slung.io.trajectory_files import write_plan
+from slung.verify import VerificationReport, VerifyOptions, verify, verify_file
 
 PLANNED_MAX_ERR = 0.05
 MASS_ERR_BOUND = 0.2
@@ -61,14 +62,14 @@ def test_verify_circle_exact_and_perturbed():
 @pytest.fixture(scope="module")
 def planned():
     from planner.api import plan
-    from planner.examples import load_example
+    from slung.io.examples import load_example
 
     return {name: plan(load_example(name)) for name in ("rest_to_rest", "obstacle")}
 
 
 @pytest.mark.parametrize("name", ["rest_to_rest", "obstacle"])
 def test_planned_missions_tracked(planned, name):
-    from controllers.verify import verify_result
+    from slung.verify import verify_result
 
     r = planned[name]
     exact = verify_result(r)
@@ -82,10 +83,10 @@ def test_planned_missions_tracked(planned, name):
 
 
 def test_cli_verify(planned, tmp_path, capsys):
-    from planner.cli import main
+    from slung.cli import main
 
     csv = tmp_path / "r2r.csv"
-    planned["rest_to_rest"].to_csv(str(csv))
+    write_plan(planned["rest_to_rest"], str(csv))
     rep = verify_file(str(csv))
     assert rep.success and rep.metrics["load_error_max"] < PLANNED_MAX_ERR
     prefix = str(tmp_path / "fig")

@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from planner.cli import main
-from planner.csvio import read_trajectory_files
 from planner.trajectory import FlatTrajectory
+from slung.cli import main
+from slung.io.trajectory_files import read_trajectory_files
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Example missions shipped as package data (``planner/examples/*.toml``).
+"""Example missions shipped as package data (``slung/io/missions/*.toml``).
 
 >>> "rest_to_rest" in list_examples()
 True
@@ -14,7 +14,7 @@ __all__ = ["list_examples", "example_path", "example_text", "load_example"]
 
 
 def _files():
-    return resources.files("planner").joinpath("examples")
+    return resources.files("slung.io").joinpath("missions")
 
 
 def list_examples() -> list[str]:
@@ -41,6 +41,6 @@ def example_text(name: str) -> str:
 
 def load_example(name: str):
     """The example as a validated :class:`planner.mission.Mission` (named ``name``)."""
-    from .mission import mission_from_toml_string
+    from .mission_toml import mission_from_toml_string
 
     return mission_from_toml_string(example_text(name), source=f"example {name}", name=name)

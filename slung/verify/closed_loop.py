@@ -15,137 +15,20 @@ for a planner result.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Mapping
 
 import numpy as np
 
+from controllers.gains import ControllerOptions
 from dynamics.errors import InvalidInputError, TrajectoryFileError
 from dynamics.params import VehicleParams
 
-from .gains import DERIVATIVE_MODES, ControllerOptions
+from .options import VerifyOptions
+from .report import VERIFY_STATUSES, VerificationReport
 
 __all__ = ["VerifyOptions", "VerificationReport", "verify", "verify_file", "verify_result",
            "initial_state", "VERIFY_STATUSES"]
 
-#: Possible values of :attr:`VerificationReport.status`.
-VERIFY_STATUSES = ("passed", "failed", "simulation_failed")
-
-
-def _num(name: str, value: Any, *, lo: float | None = None, hi: float | None = None,
-         lo_open: bool = False, allow_none: bool = False) -> float | None:
-    if value is None and allow_none:
-        return None
-    rng = (f"{'(' if lo_open else '['}{'-inf' if lo is None else f'{lo:g}'}, "
-           f"{'inf' if hi is None else f'{hi:g}'})")
-    if isinstance(value, bool):
-        raise InvalidInputError(f"VerifyOptions.{name} must be a number in {rng}, got {value!r}")
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InvalidInputError(
-            f"VerifyOptions.{name} must be a number in {rng}, got {value!r}") from None
-    bad = (not math.isfinite(v) or (lo is not None and (v <= lo if lo_open else v < lo))
-           or (hi is not None and v >= hi))
-    if bad:
-        raise InvalidInputError(f"VerifyOptions.{name} must be in {rng}, got {value!r}")
-    return v
-
-
-@dataclass(frozen=True)
-class VerifyOptions:
-    """Options of :func:`verify` (validated; errors name the field and its allowed range).
-
-    Parameters
-    ----------
-    load_mass_error : float
-        Fractional error of the simulated load mass, > -1: 0.2 flies a vehicle with
-        ``1.2 m_L`` while the controller uses ``m_L``.
-    cable_length_error : float
-        Fractional error of the simulated cable length, in (-1, 1).
-    position_offset : float or 3-sequence
-        Initial load position offset, m. A number is a distance along a random direction
-        (``seed``); a 3-vector is used as is.
-    attitude_offset_deg : float
-        Initial quadrotor attitude offset, deg in [0, 180): a rotation about a random axis
-        (``seed``).
-    seed : int
-        Seed of the random perturbation directions (deterministic).
-    max_error : float
-        Tolerance on the maximum load position error after ``settle_time``, m (> 0).
-    final_error : float or None
-        Tolerance on the final load position error, m (> 0; None: not checked).
-    settle_time : float
-        Time after which ``max_error`` applies, s (>= 0; default 0: the whole flight).
-    dt : float
-        Simulation step, s, in (0, 0.01].
-    saturate : bool
-        Clip the thrust to the limits (when limits are given).
-    derivatives : {"nominal", "computed", "model"}
-        Command-derivative choice of the controller (see :class:`ControllerOptions`).
-    extra_time : float
-        Keep flying after the reference's end (holding its final value), s (>= 0).
-    """
-
-    load_mass_error: float = 0.0
-    cable_length_error: float = 0.0
-    position_offset: Any = 0.0
-    attitude_offset_deg: float = 0.0
-    seed: int = 0
-    max_error: float = 0.05
-    final_error: float | None = None
-    settle_time: float = 0.0
-    dt: float = 1e-3
-    saturate: bool = True
-    derivatives: str = "computed"
-    extra_time: float = 0.0
-
-    def __post_init__(self):
-        set_ = object.__setattr__
-        set_(self, "load_mass_error", _num("load_mass_error", self.load_mass_error, lo=-1.0,
-                                           lo_open=True))
-        set_(self, "cable_length_error", _num("cable_length_error", self.cable_length_error,
-                                              lo=-1.0, hi=1.0, lo_open=True))
-        po = self.position_offset
-        if np.ndim(po) == 0:
-            set_(self, "position_offset", _num("position_offset", po, lo=0.0))
-        else:
-            try:
-                arr = np.array(po, dtype=float).reshape(3)
-            except (TypeError, ValueError):
-                raise InvalidInputError("VerifyOptions.position_offset must be a distance (m) "
-                                        f"or a 3-vector, got {po!r}") from None
-            if not np.all(np.isfinite(arr)):
-                raise InvalidInputError("VerifyOptions.position_offset must be finite")
-            set_(self, "position_offset", tuple(float(v) for v in arr))
-        set_(self, "attitude_offset_deg", _num("attitude_offset_deg", self.attitude_offset_deg,
-                                               lo=0.0, hi=180.0))
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) \
-                or self.seed < 0:
-            raise InvalidInputError(f"VerifyOptions.seed must be an integer >= 0, got "
-                                    f"{self.seed!r}")
-        set_(self, "max_error", _num("max_error", self.max_error, lo=0.0, lo_open=True))
-        set_(self, "final_error", _num("final_error", self.final_error, lo=0.0, lo_open=True,
-                                       allow_none=True))
-        set_(self, "settle_time", _num("settle_time", self.settle_time, lo=0.0))
-        set_(self, "dt", _num("dt", self.dt, lo=0.0, hi=0.01 + 1e-15, lo_open=True))
-        if not isinstance(self.saturate, bool):
-            raise InvalidInputError(f"VerifyOptions.saturate must be True or False, got "
-                                    f"{self.saturate!r}")
-        if self.derivatives not in DERIVATIVE_MODES:
-            raise InvalidInputError(f"VerifyOptions.derivatives must be one of "
-                                    f"{', '.join(DERIVATIVE_MODES)}, got {self.derivatives!r}")
-        set_(self, "extra_time", _num("extra_time", self.extra_time, lo=0.0))
-
-    def replace(self, **changes) -> "VerifyOptions":
-        """A validated copy with some fields changed."""
-        d = {k: getattr(self, k) for k in self.__dataclass_fields__}
-        unknown = [k for k in changes if k not in d]
-        if unknown:
-            raise InvalidInputError(f"unknown VerifyOptions field {unknown[0]!r}; allowed: "
-                                    f"{', '.join(d)}")
-        d.update(changes)
-        return VerifyOptions(**d)
 
 
 #: Largest load-position misfit (m) accepted when a CSV without an exact spline is fitted:
@@ -169,101 +52,6 @@ def _trajectory_from_samples(samples: Mapping, path: str):
     print(f"slung: note: {path} has no exact spline; verifying against a C^6 least-squares fit "
           f"of its rows (max misfit {misfit * 1e3:.3g} mm)", file=sys.stderr)
     return traj
-
-
-@dataclass(frozen=True, eq=False)
-class VerificationReport:
-    """Result of :func:`verify` (frozen).
-
-    Attributes
-    ----------
-    success : bool
-        Simulation completed and every tolerance holds.
-    status : str
-        ``"passed"``, ``"failed"`` (a tolerance is exceeded) or ``"simulation_failed"``.
-    message : str
-        One-line summary (names the violated tolerance).
-    stats : dict
-        ``wall_time`` (s), ``steps``, ``events``, ``real_time_factor`` (simulated s per wall
-        s), ``sim_path``.
-    metrics : dict
-        ``load_error_rms``, ``load_error_max``, ``load_error_max_settled``,
-        ``load_error_final`` (m); ``Psi_R_max``, ``Psi_R_final``, ``Psi_q_max``,
-        ``Psi_q_final`` (against the controller's commands, taut samples for ``Psi_q``);
-        ``min_tension``, ``peak_thrust`` (N); ``slack_time``, ``saturation_time`` (s);
-        ``events`` (mode switches).
-    simulation : SimulationResult
-    t : ndarray (N,)
-        Sample times, s.
-    load_error : ndarray (N,)
-        ``|x_L - x_L^d|`` along the flight, m.
-    reference_xL : ndarray (N, 3)
-        Reference load positions at the sample times, m.
-    monitor : dict
-        The controller's monitor arrays (``Psi_R``, ``Psi_q``, ``e_x``, ...).
-    options : VerifyOptions
-    """
-
-    success: bool
-    status: str
-    message: str
-    stats: dict
-    metrics: dict
-    simulation: Any
-    t: np.ndarray
-    load_error: np.ndarray
-    reference_xL: np.ndarray
-    monitor: dict = field(default_factory=dict)
-    options: Any = None
-
-    @property
-    def passed(self) -> bool:
-        """Alias of :attr:`success`."""
-        return self.success
-
-    def sample(self, t) -> dict:
-        """Interpolated flight at times ``t`` (s): ``full`` state (30,) or (M, 30) from
-        :meth:`SimulationResult.sample` and the load error (m)."""
-        full = self.simulation.sample(t)
-        err = np.interp(np.asarray(t, dtype=float), self.t, self.load_error)
-        return {"full": full, "load_error": err}
-
-    def to_text(self) -> str:
-        """Multi-line human-readable report (the ``slung verify`` output)."""
-        m = self.metrics
-        o = self.options
-        lines = [
-            f"verification {self.status.upper()}: {self.message}",
-            f"  perturbations  load mass {o.load_mass_error:+.0%}, cable length "
-            f"{o.cable_length_error:+.0%}, position offset {_fmt_offset(o.position_offset)}, "
-            f"attitude offset {o.attitude_offset_deg:g} deg (seed {o.seed})",
-            f"  controller     hybrid (Prop. 3 taut / Lee 2010 slack), derivatives "
-            f"{o.derivatives}, thrust saturation {'on' if o.saturate else 'off'}, "
-            f"dt {o.dt * 1e3:g} ms",
-            f"  load error     max {m['load_error_max'] * 1e3:.3f} mm, rms "
-            f"{m['load_error_rms'] * 1e3:.3f} mm, final {m['load_error_final'] * 1e3:.3f} mm "
-            f"(tolerance max {o.max_error * 1e3:g} mm after {o.settle_time:g} s"
-            + (f", final {o.final_error * 1e3:g} mm" if o.final_error is not None else "") + ")",
-            f"  attitude       Psi_R max {m['Psi_R_max']:.3g}, final {m['Psi_R_final']:.3g}; "
-            f"Psi_q max {m['Psi_q_max']:.3g}, final {m['Psi_q_final']:.3g}",
-            f"  tension        min {m['min_tension']:.4g} N; slack for {m['slack_time']:.3f} s "
-            f"({m['events']} mode switches)",
-            f"  thrust         peak {m['peak_thrust']:.4g} N; saturated for "
-            f"{m['saturation_time']:.3f} s",
-            f"  simulation     {self.simulation.message}; {self.stats['wall_time']:.2f} s wall "
-            f"({self.stats['real_time_factor']:.0f}x real time)",
-        ]
-        return "\n".join(lines)
-
-    def summary(self) -> str:
-        """Alias of :meth:`to_text` (used by ``slung plan --verify``)."""
-        return self.to_text()
-
-
-def _fmt_offset(po) -> str:
-    if isinstance(po, tuple):
-        return "(" + ", ".join(f"{v:g}" for v in po) + ") m"
-    return f"{po:g} m"
 
 
 def _random_unit(rng: np.random.Generator) -> np.ndarray:
@@ -369,10 +157,9 @@ def verify(reference, params: VehicleParams, options: VerifyOptions | None = Non
     InvalidInputError
         Bad reference, parameters or options.
     """
+    from controllers.hybrid import HybridController
     from dynamics.flatness import FlatnessMap
     from dynamics.simulate import simulate
-
-    from .hybrid import HybridController
 
     options = options or VerifyOptions()
     if not isinstance(options, VerifyOptions):
@@ -486,7 +273,7 @@ def verify_file(csv_path, options: VerifyOptions | None = None) -> VerificationR
     TrajectoryFileError
         Missing or malformed files, or a CSV that no C^6 spline fits.
     """
-    from planner.csvio import read_trajectory_files
+    from slung.io.trajectory_files import read_trajectory_files
 
     tf = read_trajectory_files(csv_path)
     if isinstance(tf.sidecar, Mapping) and tf.sidecar.get("trajectory") is None:

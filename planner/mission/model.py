@@ -1,13 +1,9 @@
 """Mission description: vehicle, limits, objective, waypoints, obstacles.
 
 The TOML format is fixed in ``shared/spec/interfaces.md`` (section "Mission file").
-This module holds the validated, frozen dataclasses the planner consumes and the
-functions that read and write them:
-
-- :func:`load_mission` / :func:`mission_from_toml_string` -- TOML file / text,
-- :func:`mission_from_dict` / :func:`mission_to_dict` -- plain dicts (round trip),
-- :func:`mission_to_toml_string` -- TOML text that :func:`mission_from_toml_string`
-  reads back to an equal :class:`Mission`.
+This module holds the validated, frozen dataclasses the planner consumes
+(:mod:`planner.mission.dicts` converts them from and to plain dicts; the TOML file
+itself is read and written by the application layer, ``slung.io.mission_toml``).
 
 Physical feasibility (hover thrust inside the planned thrust bounds, ...) is
 checked by the planner before it solves (``planner.solve``), not here.
@@ -21,25 +17,33 @@ built in Python is checked exactly like one read from a file.
 
 from __future__ import annotations
 
-import contextlib
-import contextvars
 import difflib
-import json
 import math
-import os
 from dataclasses import dataclass, field
-from typing import Any, Iterator, Mapping, Optional
+from typing import Mapping, Optional
 
 import numpy as np
 
-from dynamics.errors import InvalidInputError, MissionError
-from dynamics.params import VEHICLE_KEYS, VehicleParams
+from dynamics.errors import MissionError
+from dynamics.params import VehicleParams
 from planner.options import PlanOptions
 
-try:  # Python >= 3.11
-    import tomllib as _toml
-except ModuleNotFoundError:  # pragma: no cover - Python 3.10 (tomli is a dependency there)
-    import tomli as _toml
+from .validation import (  # noqa: F401 - re-used by the parsers
+    _angle_deg,
+    _at,
+    _check_keys,
+    _fmt_vec,
+    _is_number,
+    _number,
+    _optional_positive,
+    _positive,
+    _prefix,
+    _require,
+    _segment_point_distance,
+    _short,
+    _table,
+    _vec3,
+)
 
 OBJECTIVE_MODES = ("min_time", "fixed_time")
 
@@ -67,139 +71,6 @@ HOVER_CLEARANCE = float(PlanOptions.obstacle_margin)
 
 #: Two consecutive waypoints closer than this (m) are duplicates.
 DUPLICATE_TOLERANCE = 1e-9
-
-
-# ---------------------------------------------------------------------------
-# validation helpers (one-line MissionError naming the TOML path)
-# ---------------------------------------------------------------------------
-
-# Path prefix of the element being built (e.g. "waypoints[2]"), set by the parser
-# so that Waypoint/Obstacle.__post_init__ can name the field by its TOML path.
-_PATH: contextvars.ContextVar[str | None] = contextvars.ContextVar("_mission_path", default=None)
-
-
-@contextlib.contextmanager
-def _at(path: str) -> Iterator[None]:
-    token = _PATH.set(path)
-    try:
-        yield
-    finally:
-        _PATH.reset(token)
-
-
-def _prefix(default: str) -> str:
-    return _PATH.get() or default
-
-
-def _short(value: Any, limit: int = 80) -> str:
-    """repr of a bad value, on one line and bounded in length."""
-    if isinstance(value, np.ndarray):
-        value = value.tolist()
-    try:
-        text = repr(value)
-    except Exception:  # pragma: no cover - exotic objects
-        text = f"<{type(value).__name__}>"
-    text = " ".join(text.split())
-    return text if len(text) <= limit else text[: limit - 3] + "..."
-
-
-def _is_number(value: Any) -> bool:
-    return not isinstance(value, (bool, np.bool_)) and isinstance(
-        value, (int, float, np.integer, np.floating))
-
-
-def _number(value: Any, path: str) -> float:
-    """A finite real number (bool is not a number)."""
-    if not _is_number(value):
-        raise MissionError(f"{path} must be a number, got {_short(value)}")
-    try:
-        v = float(value)
-    except OverflowError:
-        raise MissionError(f"{path} must be finite, got {_short(value)}") from None
-    if not math.isfinite(v):
-        raise MissionError(f"{path} must be finite, got {v!r}")
-    return v
-
-
-def _positive(value: Any, path: str) -> float:
-    v = _number(value, path)
-    if v <= 0.0:
-        raise MissionError(f"{path} must be > 0, got {v!r}")
-    return v
-
-
-def _optional_positive(value: Any, path: str) -> Optional[float]:
-    return None if value is None else _positive(value, path)
-
-
-def _angle_deg(value: Any, path: str) -> Optional[float]:
-    if value is None:
-        return None
-    v = _number(value, path)
-    if not 0.0 < v < 180.0:
-        raise MissionError(f"{path} must be in (0, 180) degrees, got {v!r}")
-    return v
-
-
-def _vec3(value: Any, path: str) -> np.ndarray:
-    """Three finite numbers as a read-only float array."""
-    if isinstance(value, np.ndarray):
-        items = value.tolist() if value.ndim == 1 else None
-    elif isinstance(value, (list, tuple)):
-        items = list(value)
-    else:
-        items = None
-    if items is None or len(items) != 3 or not all(_is_number(v) for v in items):
-        raise MissionError(f"{path} must be 3 numbers [x, y, z], got {_short(value)}")
-    try:
-        arr = np.array([float(v) for v in items], dtype=float)
-    except OverflowError:
-        arr = np.array([math.inf])
-    if not np.all(np.isfinite(arr)):
-        raise MissionError(f"{path} must be finite, got {_short(value)}")
-    arr.setflags(write=False)
-    return arr
-
-
-def _table(value: Any, path: str) -> Mapping[str, Any]:
-    if not isinstance(value, Mapping):
-        raise MissionError(f"[{path}] must be a table, got {_short(value)}")
-    return value
-
-
-def _check_keys(table: Mapping[str, Any], allowed: tuple[str, ...], path: str) -> None:
-    """Reject unknown keys: name the key, suggest the closest, list the allowed ones."""
-    for key in table:
-        if not isinstance(key, str):
-            raise MissionError(f"{path}: keys must be strings, got {_short(key)}")
-        if key not in allowed:
-            where = f"{path}.{key}" if path else key
-            close = difflib.get_close_matches(key, allowed, n=1, cutoff=0.6)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise MissionError(
-                f"unknown key {where}{hint}; allowed keys{' in [' + path + ']' if path else ''}: "
-                f"{', '.join(allowed)}")
-
-
-def _require(table: Mapping[str, Any], keys: tuple[str, ...], path: str) -> None:
-    for key in keys:
-        if key not in table:
-            raise MissionError(f"missing required key {path}.{key}" if path
-                               else f"missing required key {key}")
-
-
-def _fmt_vec(v: np.ndarray) -> str:
-    return "[" + ", ".join(f"{x:.6g}" for x in v) + "]"
-
-
-def _segment_point_distance(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
-    """Euclidean distance (m) from point ``c`` to the segment ``a``-``b``."""
-    with np.errstate(all="ignore"):  # absurd coordinates (1e300) give inf, not warnings
-        ab = b - a
-        denom = float(ab @ ab)
-        s = 0.0 if denom == 0.0 else min(1.0, max(0.0, float((c - a) @ ab) / denom))
-        return float(np.linalg.norm(a + s * ab - c))
-
 
 # ---------------------------------------------------------------------------
 # dataclasses
@@ -541,272 +412,3 @@ class Mission:
 # parsing
 # ---------------------------------------------------------------------------
 
-def _vehicle_from(data: Any) -> VehicleParams:
-    table = _table(data, "vehicle")
-    _check_keys(table, VEHICLE_KEYS, "vehicle")
-    _require(table, ("quad_mass", "load_mass", "cable_length", "inertia"), "vehicle")
-    for key in ("quad_mass", "load_mass", "cable_length", "gravity"):
-        if key in table:
-            _positive(table[key], f"vehicle.{key}")
-    inertia = table["inertia"]
-    if not isinstance(inertia, (list, tuple, np.ndarray)):
-        raise MissionError(f"vehicle.inertia must be 3 numbers (diagonal) or a 3x3 nested "
-                           f"list, got {_short(inertia)}")
-    flat = np.asarray(inertia, dtype=object).ravel().tolist() if _is_rectangular(inertia) else None
-    if flat is None or not all(_is_number(v) for v in flat):
-        raise MissionError(f"vehicle.inertia must be 3 numbers (diagonal) or a 3x3 nested "
-                           f"list, got {_short(inertia)}")
-    for v in flat:
-        _number(v, "vehicle.inertia")  # finite (and not too large for a float)
-    try:
-        return VehicleParams.from_mapping(table)
-    except InvalidInputError as exc:  # re-raise with the mission's type (path already named)
-        raise MissionError(" ".join(str(exc).split())) from None
-
-
-def _is_rectangular(value: Any) -> bool:
-    """A list of numbers or a list of equal-length lists of numbers (no deeper nesting)."""
-    if isinstance(value, np.ndarray):
-        return value.ndim in (1, 2)
-    if not isinstance(value, (list, tuple)):
-        return False
-    if all(isinstance(v, (list, tuple)) for v in value) and value:
-        n = len(value[0])
-        return all(len(v) == n and not any(isinstance(x, (list, tuple, dict)) for x in v)
-                   for v in value)
-    return not any(isinstance(v, (list, tuple, dict)) for v in value)
-
-
-def _limits_from(data: Any) -> Limits:
-    table = _table(data, "limits")
-    _check_keys(table, LIMIT_KEYS, "limits")
-    _require(table, ("thrust_min", "thrust_max"), "limits")
-    with _at("limits"):
-        return Limits(**dict(table))
-
-
-def _objective_from(data: Any) -> Objective:
-    table = _table(data, "objective")
-    _check_keys(table, OBJECTIVE_KEYS, "objective")
-    _require(table, ("mode",), "objective")
-    with _at("objective"):
-        return Objective(**dict(table))
-
-
-def _list_of_tables(data: Any, name: str) -> list:
-    if not isinstance(data, (list, tuple)):
-        raise MissionError(f"{name} must be an array of tables ([[{name}]]), got {_short(data)}")
-    for i, item in enumerate(data):
-        if not isinstance(item, Mapping):
-            raise MissionError(f"{name}[{i}] must be a table, got {_short(item)}")
-    return list(data)
-
-
-def _waypoints_from(data: Any) -> tuple[Waypoint, ...]:
-    out = []
-    for i, item in enumerate(_list_of_tables(data, "waypoints")):
-        path = f"waypoints[{i}]"
-        _check_keys(item, WAYPOINT_KEYS, path)
-        _require(item, ("position",), path)
-        with _at(path):
-            out.append(Waypoint(**dict(item)))
-    return tuple(out)
-
-
-def _obstacles_from(data: Any) -> tuple[Obstacle, ...]:
-    out = []
-    for j, item in enumerate(_list_of_tables(data, "obstacles")):
-        path = f"obstacles[{j}]"
-        _check_keys(item, OBSTACLE_KEYS, path)
-        _require(item, OBSTACLE_KEYS, path)
-        with _at(path):
-            out.append(Obstacle(**dict(item)))
-    return tuple(out)
-
-
-def mission_from_dict(d: Mapping[str, Any], *, name: str | None = None) -> Mission:
-    """Build and validate a :class:`Mission` from a dict shaped like the TOML file.
-
-    Parameters
-    ----------
-    d : mapping
-        Top-level keys ``vehicle``, ``limits``, ``waypoints`` (required),
-        ``objective`` (default ``mode = "min_time"``), ``obstacles``, ``planner``
-        and ``name`` (optional); see ``shared/spec/interfaces.md``.
-    name : str, optional
-        Mission name when ``d`` has no ``name`` key (default ``"mission"``).
-
-    Returns
-    -------
-    Mission
-
-    Raises
-    ------
-    MissionError
-        One line naming the field by its TOML path and the bad value.
-    """
-    table = _table(d, "mission") if not isinstance(d, Mapping) else d
-    _check_keys(table, TOP_KEYS, "")
-    _require(table, ("vehicle", "limits", "waypoints"), "")
-    vehicle = _vehicle_from(table["vehicle"])
-    limits = _limits_from(table["limits"])
-    objective = _objective_from(table["objective"]) if "objective" in table else Objective()
-    waypoints = _waypoints_from(table["waypoints"])
-    obstacles = _obstacles_from(table["obstacles"]) if "obstacles" in table else ()
-    planner_options = dict(_table(table["planner"], "planner")) if "planner" in table else {}
-    mission_name = table.get("name", name if name is not None else "mission")
-    if not isinstance(mission_name, str) or not mission_name.strip():
-        raise MissionError(f"name must be a non-empty string, got {_short(mission_name)}")
-    return Mission(vehicle=vehicle, limits=limits, objective=objective, waypoints=waypoints,
-                   obstacles=obstacles, name=mission_name, planner_options=planner_options)
-
-
-def mission_from_toml_string(text: str, *, source: str = "<string>",
-                             name: str | None = None) -> Mission:
-    """Parse and validate mission TOML text.
-
-    Parameters
-    ----------
-    text : str
-        The TOML document.
-    source : str
-        Where the text came from; prefixes every error message.
-    name : str, optional
-        Mission name when the document has no top-level ``name`` key.
-
-    Raises
-    ------
-    MissionError
-        ``"<source>: invalid TOML: ... (at line L, column C)"`` for malformed TOML,
-        otherwise ``"<source>: <field path> ..."`` (see :func:`mission_from_dict`).
-    """
-    if not isinstance(text, str):
-        raise MissionError(f"{source}: mission text must be a str, got {type(text).__name__}")
-    try:
-        data = _toml.loads(text)
-    except _toml.TOMLDecodeError as exc:
-        raise MissionError(f"{source}: invalid TOML: {' '.join(str(exc).split())}") from None
-    except RecursionError:
-        raise MissionError(f"{source}: invalid TOML: nested too deeply") from None
-    try:
-        return mission_from_dict(data, name=name)
-    except MissionError as exc:
-        raise MissionError(f"{source}: {exc}") from None
-
-
-def load_mission(path: str | os.PathLike) -> Mission:
-    """Read and validate a mission TOML file (UTF-8).
-
-    The mission's ``name`` defaults to the file stem.
-
-    Raises
-    ------
-    MissionError
-        Missing or unreadable file, not UTF-8, malformed TOML, or any validation
-        failure; one line starting with the file path.
-    """
-    p = os.fspath(path)
-    try:
-        with open(p, "rb") as fh:
-            raw = fh.read()
-    except FileNotFoundError:
-        raise MissionError(f"{p}: mission file not found") from None
-    except IsADirectoryError:
-        raise MissionError(f"{p}: is a directory, not a mission file") from None
-    except OSError as exc:
-        raise MissionError(f"{p}: cannot read mission file: {exc.strerror}") from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise MissionError(f"{p}: mission file is not UTF-8 text (byte {exc.start})") from None
-    if text.startswith("\ufeff"):
-        text = text[1:]
-    stem = os.path.splitext(os.path.basename(p))[0] or "mission"
-    return mission_from_toml_string(text, source=p, name=stem)
-
-
-# ---------------------------------------------------------------------------
-# writing
-# ---------------------------------------------------------------------------
-
-def mission_to_dict(m: Mission) -> dict:
-    """The inverse of :func:`mission_from_dict`: ``mission_from_dict(mission_to_dict(m)) == m``.
-
-    Only plain Python types (floats, lists, str, dict); ``inertia`` is written 3x3,
-    optional values that are ``None`` are omitted.
-    """
-    v = m.vehicle
-    out: dict[str, Any] = {
-        "name": m.name,
-        "vehicle": {"quad_mass": v.quad_mass, "load_mass": v.load_mass,
-                    "cable_length": v.cable_length,
-                    "inertia": [[float(x) for x in row] for row in v.inertia],
-                    "gravity": v.gravity},
-        "limits": m.limits.to_dict(),
-        "objective": {"mode": m.objective.mode,
-                      "smoothness_order": m.objective.smoothness_order},
-    }
-    if m.objective.duration is not None:
-        out["objective"]["duration"] = m.objective.duration
-    wps = []
-    for w in m.waypoints:
-        d: dict[str, Any] = {"position": [float(x) for x in w.position]}
-        if w.time is not None:
-            d["time"] = w.time
-        if w.velocity is not None:
-            d["velocity"] = [float(x) for x in w.velocity]
-        if w.yaw is not None:
-            d["yaw"] = w.yaw
-        wps.append(d)
-    out["waypoints"] = wps
-    if m.obstacles:
-        out["obstacles"] = [{"center": [float(x) for x in o.center], "radius": o.radius}
-                            for o in m.obstacles]
-    if m.planner_options:
-        out["planner"] = dict(m.planner_options)
-    return out
-
-
-def _toml_value(value: Any) -> str:
-    if isinstance(value, (bool, np.bool_)):
-        return "true" if value else "false"
-    if isinstance(value, (int, np.integer)):
-        return str(int(value))
-    if isinstance(value, (float, np.floating)):
-        v = float(value)
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)  # shortest round-trip repr is valid TOML (1.0, 1e-05, -0.0)
-    if isinstance(value, str):
-        return json.dumps(value, ensure_ascii=True)  # JSON escapes are valid TOML basic strings
-    if isinstance(value, (list, tuple, np.ndarray)):
-        return "[" + ", ".join(_toml_value(x) for x in value) + "]"
-    if isinstance(value, Mapping):
-        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}"
-                               for k, x in value.items()) + "}"
-    raise MissionError(f"cannot write {_short(value)} to TOML")
-
-
-def _toml_key(key: str) -> str:
-    if key and all(c.isascii() and (c.isalnum() or c in "_-") for c in key):
-        return key
-    return json.dumps(key, ensure_ascii=True)
-
-
-def mission_to_toml_string(m: Mission) -> str:
-    """TOML text for ``m`` that :func:`mission_from_toml_string` reads back equal to ``m``."""
-    d = mission_to_dict(m)
-    lines = [f"name = {_toml_value(d['name'])}", ""]
-    for section in ("vehicle", "limits", "objective", "planner"):
-        if section in d:
-            lines.append(f"[{section}]")
-            lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in d[section].items()]
-            lines.append("")
-    for section in ("waypoints", "obstacles"):
-        for item in d.get(section, []):
-            lines.append(f"[[{section}]]")
-            lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in item.items()]
-            lines.append("")
-    return "\n".join(lines)

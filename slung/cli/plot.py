@@ -1,13 +1,14 @@
 """``slung plot`` and ``slung animate``: figures of a planned trajectory file.
 
 - ``slung plot OUT.csv [-o OUT.png] [--dpi N]`` writes the dashboard of
-  :func:`planner.plotting.plan_figure` (3D load and quadrotor paths with the vehicle drawn at
+  :func:`slung.viz.plan_figure` (3D load and quadrotor paths with the vehicle drawn at
   intervals, thrust/tension/angles/body rate/load speed against the limits of the sidecar).
   Default output: ``OUT.png`` next to the CSV.
 - ``slung animate OUT.csv -o OUT.gif [--fps 20] [--speed 1.0]`` writes an animation of the
   flight (GIF through Pillow; ``.mp4`` needs ffmpeg).
 
-Both read the CSV and its sidecar with :func:`planner.csvio.read_trajectory_files` (a bad file
+Both read the CSV and its sidecar with :func:`slung.io.trajectory_files.read_trajectory_files`
+(a bad file
 is a one-line error, exit 3, and nothing is written) and write atomically (temporary file in the
 target directory, then rename).  The module top level stays light: matplotlib is imported in
 :func:`run` only.
@@ -53,7 +54,7 @@ def add_parser(subparsers: Any) -> None:
 
 
 def _read(csv_path: str):
-    from planner.csvio import read_trajectory_files
+    from slung.io.trajectory_files import read_trajectory_files
 
     return read_trajectory_files(csv_path)
 
@@ -83,7 +84,7 @@ def _check_dpi(dpi: int) -> int:
 
 def plot_file(csv_path: str, output: str | None = None, *, dpi: int = 120,
               snapshots: int = 8) -> str:
-    """Write the :func:`~planner.plotting.plan_figure` dashboard of ``csv_path`` as PNG.
+    """Write the :func:`~slung.viz.plan_figure` dashboard of ``csv_path`` as PNG.
 
     Returns the PNG path (default: ``csv_path`` with ``.png``).  Raises
     :class:`~dynamics.errors.TrajectoryFileError` for a bad file (nothing is written).
@@ -91,7 +92,8 @@ def plot_file(csv_path: str, output: str | None = None, *, dpi: int = 120,
     import tempfile
 
     from dynamics.errors import InvalidInputError
-    from planner.plotting import plan_figure, replace_atomically
+    from slung.io.atomic import replace_atomically
+    from slung.viz import plan_figure
 
     out = output or os.path.splitext(csv_path)[0] + ".png"
     _check_output(out, (".png",))
@@ -114,8 +116,8 @@ def plot_file(csv_path: str, output: str | None = None, *, dpi: int = 120,
 
 def animate_file(csv_path: str, output: str, *, fps: int = 20, speed: float = 1.0,
                  dpi: int = 80) -> str:
-    """Write an animation of ``csv_path`` to ``output`` (see :func:`planner.plotting.animate`)."""
-    from planner.plotting import ANIMATION_FORMATS, animate
+    """Write an animation of ``csv_path`` to ``output`` (see :func:`slung.viz.animate`)."""
+    from slung.viz import ANIMATION_FORMATS, animate
 
     _check_output(output, ANIMATION_FORMATS)
     dpi = _check_dpi(dpi)

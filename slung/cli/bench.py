@@ -51,7 +51,7 @@ def _list(text, conv, what):
 
 def options_from_args(args):
     """:class:`benchmarks.run.BenchOptions` from parsed arguments (validated)."""
-    from .run import BenchOptions
+    from benchmarks.run import BenchOptions
 
     kw: dict[str, Any] = {"quick": bool(args.quick),
                           "colloc_time_limit": args.colloc_time_limit}
@@ -83,7 +83,7 @@ def run(args) -> int:
     """Run the benchmarks for parsed ``args``; returns the exit code (0)."""
     for var in _THREAD_VARS:
         os.environ.setdefault(var, "1")
-    from .run import run_benchmarks, stderr_progress, write_outputs
+    from benchmarks.run import run_benchmarks, stderr_progress, write_outputs
 
     opts = options_from_args(args)
     results = run_benchmarks(opts, progress=stderr_progress)

@@ -1,8 +1,9 @@
 """``slung verify OUT.csv``: closed-loop verification of a planned trajectory file.
 
-Reads the CSV and its sidecar (:func:`planner.csvio.read_trajectory_files`), rebuilds the exact
+Reads the CSV and its sidecar (:func:`slung.io.trajectory_files.read_trajectory_files`),
+rebuilds the exact
 trajectory from the sidecar's ``"trajectory"`` entry, flies it with the hybrid geometric
-controller (:func:`controllers.verify.verify`) and prints the report. Exit 0 when every
+controller (:func:`slung.verify.verify`) and prints the report. Exit 0 when every
 tolerance holds, 5 otherwise (or when the simulation cannot complete), 3 for invalid input.
 The module top level stays light (no casadi/matplotlib import).
 """
@@ -86,8 +87,7 @@ def _save(fig, path: str) -> None:
 def run(args: argparse.Namespace) -> int:
     """Execute ``slung verify``; returns the exit code (0 passed, 5 failed)."""
     from dynamics.errors import InvalidInputError
-
-    from .verify import VerifyOptions, verify_file
+    from slung.verify import VerifyOptions, verify_file
 
     opts = VerifyOptions(load_mass_error=args.load_mass_error,
                          cable_length_error=args.cable_length_error,
@@ -103,11 +103,11 @@ def run(args: argparse.Namespace) -> int:
     report = verify_file(args.csv, opts)
     print(report.to_text())
     if args.plot:
-        from .plotting import paths_figure, tracking_error_figure
+        from slung.viz import paths_figure, tracking_error_figure
 
         tf_samples = None
         try:
-            from planner.csvio import read_trajectory_files
+            from slung.io.trajectory_files import read_trajectory_files
             tf_samples = read_trajectory_files(args.csv).samples
         except Exception:  # pragma: no cover - already read once by verify_file
             tf_samples = None

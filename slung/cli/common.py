@@ -1,0 +1,151 @@
+"""Shared pieces of the ``slung`` command line: exit codes, one-line messages, the parser.
+
+Errors are one line on stderr, ``slung: error: ...`` (``--debug`` shows the
+traceback), with distinct exit codes (:data:`EXIT_CODES`):
+
+====  ==================================================================
+0     success
+1     unexpected internal error (run again with --debug)
+2     usage error (bad command line)
+3     invalid input: mission, CSV, parameters, options, unwritable output
+4     infeasible mission or solver failure (status and worst violation)
+5     closed-loop verification failed (or its simulation could not run)
+130   interrupted (Ctrl-C); no partial output files
+====  ==================================================================
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import math
+import os
+import signal
+import sys
+import time
+from typing import Any, Callable, Iterator
+
+EXIT_OK = 0
+EXIT_INTERNAL = 1
+EXIT_USAGE = 2
+EXIT_INVALID = 3
+EXIT_INFEASIBLE = 4
+EXIT_VERIFY_FAILED = 5
+EXIT_INTERRUPTED = 130
+
+EXIT_CODES = {
+    EXIT_OK: "success", EXIT_INTERNAL: "internal error", EXIT_USAGE: "usage error",
+    EXIT_INVALID: "invalid input", EXIT_INFEASIBLE: "infeasible or solver failure",
+    EXIT_VERIFY_FAILED: "verification failed", EXIT_INTERRUPTED: "interrupted",
+}
+
+PROG = "slung"
+
+# ---------------------------------------------------------------------------
+# output helpers
+# ---------------------------------------------------------------------------
+
+def one_line(text: Any) -> str:
+    """Collapse any message onto one line."""
+    return " ".join(str(text).split())
+
+
+def error(message: Any) -> None:
+    """Print ``slung: error: <message>`` (one line) on stderr."""
+    print(f"{PROG}: error: {one_line(message)}", file=sys.stderr, flush=True)
+
+
+def info(message: str) -> None:
+    """A progress line on stderr."""
+    print(f"{PROG}: {message}", file=sys.stderr, flush=True)
+
+
+def _violation_text(worst: Any) -> str:
+    if not isinstance(worst, dict) or not worst:
+        return ""
+    parts = []
+    if "constraint" in worst:
+        parts.append(str(worst["constraint"]))
+    if isinstance(worst.get("amount"), (int, float)):
+        parts.append(f"by {worst['amount']:.3g}")
+    if isinstance(worst.get("time"), (int, float)):
+        parts.append(f"at t = {worst['time']:.3f} s")
+    return " ".join(parts)
+
+
+def failure_message(exc: BaseException) -> str:
+    msg = one_line(exc)
+    status = getattr(exc, "status", None)
+    worst = _violation_text(getattr(exc, "worst_violation", None))
+    extra = []
+    if status and str(status) not in msg:
+        extra.append(f"status {status}")
+    if worst and "worst violation" not in msg.lower():
+        extra.append(f"worst violation: {worst}")
+    return msg + (f" ({'; '.join(extra)})" if extra else "")
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line ``slung: error: ...`` usage errors (exit 2)."""
+
+    def error(self, message: str):  # noqa: D102 - argparse API
+        hint = f" (see '{self.prog} --help')"
+        self.exit(EXIT_USAGE, f"{PROG}: error: {one_line(message)}{hint}\n")
+
+
+def progress_printer(min_interval: float = 0.5) -> Callable[..., None]:
+    """A ``progress`` callback for :func:`planner.api.plan`: ``progress(iteration, objective,
+    inf_pr)`` (Ipopt's iteration, objective and primal infeasibility = worst constraint
+    violation), printed as one stderr line at most every ``min_interval`` s (and always for
+    iteration 0, the start of each solve).
+    """
+    last = [-math.inf]
+
+    def progress(iteration: Any = None, objective: Any = None, violation: Any = None,
+                 *_: Any, **__: Any) -> None:
+        now = time.perf_counter()
+        if iteration != 0 and now - last[0] < min_interval:
+            return
+        last[0] = now
+        parts = [f"iter {iteration}"]
+        if isinstance(objective, (int, float)):
+            parts.append(f"objective {objective:.6g}")
+        if isinstance(violation, (int, float)):
+            parts.append(f"constraint violation {violation:.2e}")
+        info(" ".join(parts))
+    return progress
+
+
+@contextlib.contextmanager
+def exit_on_interrupt() -> Iterator[None]:
+    """While planning, Ctrl-C exits at once with code 130.
+
+    Ipopt runs inside casadi, which swallows a ``KeyboardInterrupt`` raised in the
+    iteration callback (the only Python code running during a solve) and carries on, so
+    the default handler would only stop the process after the solve. Nothing is being
+    written while planning (files are written afterwards, atomically), so exiting
+    immediately leaves no partial output. Outside this block Ctrl-C raises
+    ``KeyboardInterrupt`` as usual (the writer then removes its temporary files).
+    """
+    def handler(signum: int, frame: Any) -> None:
+        error("interrupted")
+        sys.stdout.flush()
+        os._exit(EXIT_INTERRUPTED)
+
+    try:
+        if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+            yield  # started with SIGINT ignored (nohup, background job): keep it so
+            return
+        previous = signal.signal(signal.SIGINT, handler)
+    except ValueError:  # not the main thread: keep the default behaviour
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+class UsageError(Exception):
+    """A command-line combination argparse cannot express (exit 2)."""
+

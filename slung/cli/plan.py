@@ -1,0 +1,242 @@
+"""``slung plan`` and ``slung examples``: plan a mission, write OUT.csv + OUT.json."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from typing import Any
+
+from dynamics.errors import InvalidInputError, SolverError
+
+from .common import (
+    EXIT_OK,
+    EXIT_VERIFY_FAILED,
+    UsageError,
+    error,
+    exit_on_interrupt,
+    info,
+    one_line,
+    progress_printer,
+)
+
+
+def _output_paths(out: str) -> tuple[str, str]:
+    if not out.lower().endswith(".csv"):
+        raise InvalidInputError(f"output file {out!r} must end in .csv (the sidecar is written "
+                                "next to it as .json)")
+    directory = os.path.dirname(os.path.abspath(out))
+    if not os.path.isdir(directory):
+        raise InvalidInputError(f"output directory {directory} does not exist")
+    if not os.access(directory, os.W_OK):
+        raise InvalidInputError(f"output directory {directory} is not writable")
+    if os.path.isdir(out):
+        raise InvalidInputError(f"output {out} is a directory")
+    return out, os.path.splitext(out)[0] + ".json"
+
+
+def _examples() -> list[tuple[str, str]]:
+    """(name, description) of every built-in example; the description is the first
+    comment line of its TOML."""
+    from slung.io import examples
+
+    out = []
+    for name in examples.list_examples():
+        desc = ""
+        for line in examples.example_text(name).splitlines():
+            if line.startswith("#"):
+                desc = one_line(line.lstrip("#"))
+                break
+            if line.strip():
+                break
+        out.append((str(name), desc))
+    return out
+
+
+def _check_example(name: str) -> None:
+    names = [n for n, _ in _examples()]
+    if name not in names:
+        import difflib
+        close = difflib.get_close_matches(name, names, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise InvalidInputError(f"unknown example {name!r}{hint}; available: {', '.join(names)}")
+
+
+def _print_examples() -> int:
+    for name, desc in _examples():
+        print(f"{name:<24} {desc}".rstrip())
+    return EXIT_OK
+
+
+def _write_plot(result: Any, mission: Any, csv_path: str) -> str:
+    """Save :func:`slung.viz.plan_figure` next to the CSV as PNG (atomically)."""
+    import tempfile
+
+    import matplotlib
+    matplotlib.use("Agg")  # the CLI never opens a window
+    import matplotlib.pyplot as plt
+
+    from slung.viz import plan_figure
+
+    png = os.path.splitext(csv_path)[0] + ".png"
+    fig = plan_figure(result.samples(), result.sidecar(), obstacles=list(mission.obstacles))
+    fd, tmp = tempfile.mkstemp(prefix=".slung-", suffix=".png",
+                               dir=os.path.dirname(os.path.abspath(png)))
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=120, format="png")
+        os.replace(tmp, png)
+    finally:
+        plt.close(fig)
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return png
+
+
+def _plan_options(mission: Any) -> Any:
+    """PlanOptions from the mission's ``[planner]`` table (errors name the table)."""
+    from planner.options import PlanOptions
+
+    if not mission.planner_options:
+        return PlanOptions()
+    try:
+        return PlanOptions().replace(**mission.planner_options)
+    except InvalidInputError as exc:
+        raise InvalidInputError(f"{mission.name}: [planner] {one_line(exc)}") from None
+    except TypeError as exc:  # pragma: no cover - defensive
+        raise InvalidInputError(f"{mission.name}: [planner] {one_line(exc)}") from None
+
+
+def _summary(result: Any, mission: Any, files: list[str], wall: float) -> list[str]:
+    import numpy as np
+
+    s = result.samples()
+    side = result.sidecar()
+    solver = side.get("solver", {}) if isinstance(side, dict) else {}
+    lim = mission.limits
+    f = np.asarray(s["f"])
+    ten = np.asarray(s["tension"])
+    lines = [
+        f"mission      {mission.name} ({mission.objective.mode})",
+        f"duration     {float(result.duration):.4f} s ({len(f)} samples)",
+        f"thrust       {f.min():.4g} .. {f.max():.4g} N (limits {lim.thrust_min:g} .. "
+        f"{lim.thrust_max:g} N; planned bounds {lim.thrust_lower:.4g} .. "
+        f"{lim.thrust_upper:.4g} N)",
+        f"min tension  {ten.min():.4g} N (limit {lim.tension_min:g} N)",
+    ]
+    it = solver.get("iterations")
+    st = solver.get("solve_time_s")
+    status = solver.get("status", "")
+    lines.append(f"solver       {status}" + (f", {it} iterations" if it is not None else "")
+                 + (f", {st:.3f} s" if isinstance(st, (int, float)) else "")
+                 + f" (wall {wall:.2f} s)")
+    lines.append("files        " + ", ".join(files))
+    return lines
+
+
+def _verify(csv_path: str, args: argparse.Namespace) -> int:
+    """Run the closed-loop verification of the written trajectory (:mod:`slung.verify`)."""
+    from slung.verify import verify_file
+
+    report = verify_file(csv_path)
+    if not args.quiet:
+        print(report.summary().rstrip())
+    if not report.success:
+        error(f"verification failed: {report.message}")
+        return EXIT_VERIFY_FAILED
+    return EXIT_OK
+
+
+class PlanCommand:
+    """``slung plan``: plan a mission and write OUT.csv + OUT.json."""
+
+    @staticmethod
+    def add_parser(subparsers: Any) -> None:
+        p = subparsers.add_parser(
+            "plan", help="plan a trajectory for a mission and write OUT.csv + OUT.json",
+            description="Plan a trajectory for MISSION.toml (or a built-in --example) and write "
+                        "it as OUT.csv with the sidecar OUT.json (shared/spec/interfaces.md).")
+        src = p.add_mutually_exclusive_group()
+        src.add_argument("mission", nargs="?", metavar="MISSION.toml",
+                         help="mission file (see the spec for the format)")
+        src.add_argument("--example", metavar="NAME",
+                         help="plan a built-in example instead (see --list-examples)")
+        src.add_argument("--list-examples", action="store_true",
+                         help="list the built-in examples and exit")
+        p.add_argument("-o", "--output", metavar="OUT.csv",
+                       help="output CSV (default: <mission or example name>.csv in the current "
+                            "directory); the sidecar goes to OUT.json")
+        p.add_argument("-q", "--quiet", action="store_true",
+                       help="no progress lines on stderr, no summary on stdout")
+        p.add_argument("--plot", action="store_true",
+                       help="also write OUT.png: load and quadrotor paths, thrust and tension "
+                            "against the limits")
+        p.add_argument("--verify", action="store_true",
+                       help="then verify the trajectory in closed loop (exit 5 if it fails)")
+        p.add_argument("--method", choices=("flat", "collocation"), default="flat",
+                       help="flat: polynomial spline over the flat outputs (default, fast); "
+                            "collocation: full-state direct collocation (eqs. 5-10) baseline")
+
+    @staticmethod
+    def run(args: argparse.Namespace) -> int:
+        if args.list_examples:
+            return _print_examples()
+        if args.mission is None and args.example is None:
+            raise UsageError("plan needs MISSION.toml or --example NAME")
+        t0 = time.perf_counter()
+        from slung.io.mission_toml import load_mission
+        if args.example is not None:
+            _check_example(args.example)
+            from slung.io.examples import load_example
+            mission = load_example(args.example)
+            default_out = f"{args.example}.csv"
+        else:
+            mission = load_mission(args.mission)
+            default_out = os.path.splitext(os.path.basename(args.mission))[0] + ".csv"
+        csv_path, json_path = _output_paths(args.output or default_out)
+        options = _plan_options(mission)
+        if args.method == "collocation":
+            from planner.collocation import plan_collocation
+
+            def plan(mission, options, progress=None):
+                return plan_collocation(mission, progress=progress, plan_options=options)
+        else:
+            from planner.api import plan
+
+        if not args.quiet:
+            info(f"planning {mission.name}: {len(mission.waypoints)} waypoints, "
+                 f"{len(mission.obstacles)} obstacles, {mission.objective.mode}, "
+                 f"method {args.method}")
+        # a progress callback also when quiet: it is the Python code that lets Ctrl-C act
+        progress = progress_printer() if not args.quiet else (lambda *a, **k: None)
+        with exit_on_interrupt():
+            result = plan(mission, options, progress=progress)
+        if getattr(result, "success", True) is False:
+            raise SolverError(getattr(result, "message", "planning failed"),
+                              status=getattr(result, "status", None))
+        from slung.io.trajectory_files import write_plan
+
+        write_plan(result, csv_path)
+        files = [csv_path, json_path]
+        if args.plot:
+            files.append(_write_plot(result, mission, csv_path))
+        if not args.quiet:
+            for line in _summary(result, mission, files, time.perf_counter() - t0):
+                print(line)
+        if args.verify:
+            return _verify(csv_path, args)
+        return EXIT_OK
+
+
+class ExamplesCommand:
+    """``slung examples``: list the built-in example missions."""
+
+    @staticmethod
+    def add_parser(subparsers: Any) -> None:
+        subparsers.add_parser("examples", help="list the built-in example missions",
+                              description="List the built-in example missions "
+                                          "(use with 'slung plan --example NAME').")
+
+    @staticmethod
+    def run(args: argparse.Namespace) -> int:
+        return _print_examples()

@@ -1,0 +1,40 @@
+"""Atomic file writes: a temporary file in the target's directory, renamed when complete.
+
+A failed or interrupted write leaves any earlier file untouched and no partial output.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+from dynamics.errors import InvalidInputError
+
+__all__ = ["replace_atomically", "atomic_target"]
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def replace_atomically(tmp: str, path: str) -> None:
+    """Rename the finished temporary file ``tmp`` onto ``path``.
+
+    ``tempfile.mkstemp`` creates files readable by the owner only; the result gets the
+    permissions of a normally created file (0666 minus the umask) first.
+    """
+    os.chmod(tmp, 0o666 & ~_umask())
+    os.replace(tmp, path)
+
+
+def atomic_target(path: str) -> tuple[str, str]:
+    path = os.fspath(path)
+    d = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(d):
+        raise InvalidInputError(f"output directory does not exist: {d}")
+    suffix = os.path.splitext(path)[1].lower()
+    fd, tmp = tempfile.mkstemp(prefix=".slung-", suffix=suffix, dir=d)
+    os.close(fd)
+    return path, tmp
