@@ -194,7 +194,9 @@ class FlatnessMap:
         -------
         dict
             One entry per output of :func:`flatness_function`: 3-vectors as (N, 3),
-            ``R`` as (N, 3, 3), ``f`` and ``tension`` as (N,).
+            ``R`` as (N, 3, 3), ``f`` and ``tension`` as (N,); with a rotor model
+            (``params.rotors``) also ``rotor_1`` .. ``rotor_4`` (N,): each rotor's thrust
+            :math:`A^{-1} (f, M)` (N, :mod:`dynamics.rotors`).
         """
         X, P = _as_derivs(xL_derivs, psi_derivs)
         N = X.shape[0]
@@ -214,6 +216,10 @@ class FlatnessMap:
                 out[name] = a.ravel()
             else:
                 out[name] = a.T.copy()
+        if self.params.rotors is not None:
+            fi = self.params.rotors.thrusts(out["f"], out["M"])
+            for i in range(4):
+                out[f"rotor_{i + 1}"] = fi[:, i].copy()
         return out
 
     def at(self, reference, t) -> dict:

@@ -9,9 +9,10 @@ from typing import Any, Mapping
 import numpy as np
 
 from .errors import InvalidInputError
+from .rotors import ROTOR_KEYS, RotorModel
 
-#: Keys accepted in a mission's ``[vehicle]`` table.
-VEHICLE_KEYS = ("quad_mass", "load_mass", "cable_length", "inertia", "gravity")
+#: Keys accepted in a mission's ``[vehicle]`` table (the last three: the optional rotor model).
+VEHICLE_KEYS = ("quad_mass", "load_mass", "cable_length", "inertia", "gravity") + ROTOR_KEYS
 
 
 def _finite_positive(name: str, value: Any) -> float:
@@ -69,6 +70,8 @@ class VehicleParams:
         (diagonal) or a 3x3 symmetric positive-definite matrix.
     gravity : float, optional
         Gravitational acceleration :math:`g` in m/s^2, > 0 (default 9.81).
+    rotors : RotorModel, optional
+        The rotor geometry (spec "Rotor model"); ``None`` when the mission gives none.
 
     Raises
     ------
@@ -86,6 +89,7 @@ class VehicleParams:
     cable_length: float
     inertia: np.ndarray = field(default_factory=lambda: np.diag([2.32e-3, 2.32e-3, 4e-3]))
     gravity: float = 9.81
+    rotors: RotorModel | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "quad_mass", _finite_positive("quad_mass", self.quad_mass))
@@ -96,6 +100,9 @@ class VehicleParams:
         J = _inertia_matrix(self.inertia)
         J.setflags(write=False)
         object.__setattr__(self, "inertia", J)
+        if self.rotors is not None and not isinstance(self.rotors, RotorModel):
+            raise InvalidInputError(f"vehicle rotors must be a RotorModel or None, got "
+                                    f"{type(self.rotors).__name__}")
 
     # dataclass equality on ndarray fields is ambiguous: define it explicitly
     def __eq__(self, other: object) -> bool:
@@ -103,11 +110,12 @@ class VehicleParams:
             return NotImplemented
         return (self.quad_mass == other.quad_mass and self.load_mass == other.load_mass
                 and self.cable_length == other.cable_length and self.gravity == other.gravity
-                and bool(np.array_equal(self.inertia, other.inertia)))
+                and bool(np.array_equal(self.inertia, other.inertia))
+                and self.rotors == other.rotors)
 
     def __hash__(self) -> int:
         return hash((self.quad_mass, self.load_mass, self.cable_length, self.gravity,
-                     tuple(self.inertia.ravel())))
+                     tuple(self.inertia.ravel()), self.rotors))
 
     @property
     def total_mass(self) -> float:
@@ -139,19 +147,22 @@ class VehicleParams:
                    if k not in data]
         if missing:
             raise InvalidInputError(f"missing required key vehicle.{missing[0]}")
-        return cls(**{k: data[k] for k in VEHICLE_KEYS if k in data})
+        base = ("quad_mass", "load_mass", "cable_length", "inertia", "gravity")
+        return cls(**{k: data[k] for k in base if k in data},
+                   rotors=RotorModel.from_mapping(data))
 
     def to_dict(self) -> dict:
         """JSON-ready dict as written in the sidecar (inertia always 3x3)."""
         return {"quad_mass": self.quad_mass, "load_mass": self.load_mass,
                 "cable_length": self.cable_length,
                 "inertia": [[float(v) for v in row] for row in self.inertia],
-                "gravity": self.gravity}
+                "gravity": self.gravity,
+                **(self.rotors.to_dict() if self.rotors is not None else {})}
 
     def replace(self, **changes: Any) -> "VehicleParams":
         """A copy with some fields changed (validated again)."""
         d = {"quad_mass": self.quad_mass, "load_mass": self.load_mass,
              "cable_length": self.cable_length, "inertia": self.inertia,
-             "gravity": self.gravity}
+             "gravity": self.gravity, "rotors": self.rotors}
         d.update(changes)
         return VehicleParams(**d)

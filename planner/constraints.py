@@ -1,22 +1,9 @@
-r"""The planner's constraints: limits resolved from mission + options, and the exact check.
+r"""The planner's limits resolved from mission + options, and the exact dense check.
 
-The same constraint list is enforced by the NLP at the collocation samples
-(:mod:`planner.nlp`) and checked densely after the solve here, on exact flatness-map
-evaluations (paper Section III) of the spline:
-
-===============  =====================================================  ==============
-name             inequality                                             scale
-===============  =====================================================  ==============
-thrust_upper     f <= thrust_upper (after control_reserve)              thrust_upper
-thrust_lower     f >= thrust_lower                                      thrust_upper
-tension          T >= tension_min (or the default taut margin)          m_L g
-body_rate        |Omega| <= max_body_rate                               max_body_rate
-tilt             R_33 >= cos(max_tilt)                                  1
-cable_angle      -q_z >= cos(max_cable_angle)                           1
-load_speed       |v_L| <= max_load_speed                                max_load_speed
-obstacle_k       dist(c_k, segment x_Q..x_L) >= r_k + margin            r_k + margin
-===============  =====================================================  ==============
-
+The limits themselves (which rows, their NLP form, their exact margins) are the table
+:data:`planner.limits.LIMITS`; this module combines the mission's numbers with the option
+defaults (:func:`resolve_limits`) and evaluates the table's margins on exact flatness-map
+samples (paper Section III) after a solve (:func:`check_samples`).
 The margins reported are ``(limit side - value) / scale`` (>= 0 means satisfied).
 """
 
@@ -46,24 +33,29 @@ class ResolvedLimits:
     obstacle_clearance: np.ndarray  # (K,) radius + margin
     tilt_deg: float | None
     cable_deg: float | None
+    rotor_lower: float = -math.inf        # N per rotor after control_reserve
+    rotor_upper: float = math.inf
+    rotor_mixer_inverse: np.ndarray | None = None   # A^-1 (4x4), dynamics.rotors
 
     @property
     def n_obstacles(self) -> int:
         return int(self.obstacle_clearance.size)
 
+    @property
+    def has_rotors(self) -> bool:
+        """True when every rotor thrust is limited (rotor model and rotor_thrust_max)."""
+        return self.rotor_mixer_inverse is not None
+
     def names(self) -> list[str]:
-        """Names of the checked constraints, in the order of :func:`check_samples`."""
-        out = ["thrust_upper", "thrust_lower", "tension"]
-        if math.isfinite(self.max_body_rate):
-            out.append("body_rate")
-        if self.tilt_deg is not None:
-            out.append("tilt")
-        if self.cable_deg is not None:
-            out.append("cable_angle")
-        if math.isfinite(self.max_load_speed):
-            out.append("load_speed")
-        out += [f"obstacle_{k}" for k in range(self.n_obstacles)]
-        return out
+        """Names of the checked constraints (keys of :func:`check_samples`)."""
+        from .limits import margins
+
+        n = 2
+        dummy = {"t": np.zeros(n), "f": np.ones(n), "tension": np.ones(n),
+                 "R": np.tile(np.eye(3), (n, 1, 1)), "q": np.tile([0.0, 0.0, -1.0], (n, 1)),
+                 "Omega": np.zeros((n, 3)), "vL": np.zeros((n, 3)), "M": np.zeros((n, 3)),
+                 "xL": np.zeros((n, 3)), "xQ": np.tile([0.0, 0.0, 1.0], (n, 1))}
+        return list(margins(dummy, self))
 
 
 def resolve_limits(mission, options) -> ResolvedLimits:
@@ -90,7 +82,16 @@ def resolve_limits(mission, options) -> ResolvedLimits:
                         else math.inf),
         obstacle_centers=centers, obstacle_clearance=clear,
         tilt_deg=None if tilt is None else float(tilt),
-        cable_deg=None if cable is None else float(cable))
+        cable_deg=None if cable is None else float(cable),
+        **_rotor_limits(mission))
+
+
+def _rotor_limits(mission) -> dict:
+    lim, veh = mission.limits, mission.vehicle
+    if not lim.has_rotor_limits or veh.rotors is None:
+        return {}
+    return {"rotor_lower": float(lim.rotor_lower), "rotor_upper": float(lim.rotor_upper),
+            "rotor_mixer_inverse": veh.rotors.mixer_inverse}
 
 
 def segment_distance(c, a, b) -> np.ndarray:
@@ -117,30 +118,14 @@ def check_samples(samples: dict, lim: ResolvedLimits) -> dict:
     -------
     dict
         ``{name: (worst_margin, time_of_worst)}`` for every constraint of
-        :meth:`ResolvedLimits.names`; a margin < 0 is a violation of that relative size.
+        :data:`planner.limits.LIMITS` enforced for ``lim``; a margin < 0 is a violation of
+        that relative size.
     """
+    from .limits import margins as table_margins
+
     t = np.asarray(samples["t"])
-    f = samples["f"]
-    margins = {
-        "thrust_upper": (lim.thrust_upper - f) / lim.thrust_upper,
-        "thrust_lower": (f - lim.thrust_lower) / lim.thrust_upper,
-        "tension": (samples["tension"] - lim.tension_min) / lim.tension_scale,
-    }
-    if math.isfinite(lim.max_body_rate):
-        margins["body_rate"] = (lim.max_body_rate - np.linalg.norm(samples["Omega"], axis=1)) \
-            / lim.max_body_rate
-    if lim.tilt_deg is not None:
-        margins["tilt"] = samples["R"][:, 2, 2] - lim.cos_tilt
-    if lim.cable_deg is not None:
-        margins["cable_angle"] = -samples["q"][:, 2] - lim.cos_cable
-    if math.isfinite(lim.max_load_speed):
-        margins["load_speed"] = (lim.max_load_speed - np.linalg.norm(samples["vL"], axis=1)) \
-            / lim.max_load_speed
-    for k in range(lim.n_obstacles):
-        d = segment_distance(lim.obstacle_centers[k], samples["xQ"], samples["xL"])
-        margins[f"obstacle_{k}"] = (d - lim.obstacle_clearance[k]) / lim.obstacle_clearance[k]
     out = {}
-    for name, m in margins.items():
+    for name, m in table_margins(samples, lim).items():
         i = int(np.argmin(m))
         out[name] = (float(m[i]), float(t[i]))
     return out

@@ -12,10 +12,9 @@ of the same shape)
     * rest / velocity conditions at :math:`\tau = 0, 1` (derivatives 0..6 of x_L), the
       interior waypoint positions and (optional) velocities;
     * at every collocation sample, through the flatness map ``flat_map`` (paper Section
-      III; eqs. (1), (6), (8)-(10) hold by construction): thrust, tension, tilt, cable
-      angle, optional body rate and load speed, and the squared distance of every
-      obstacle centre to the cable segment :math:`x_Q .. x_L` (squared distance to a convex
-      set is C^1).
+      III; eqs. (1), (6), (8)-(10) hold by construction): the rows of the limits table
+      :data:`planner.limits.LIMITS` (thrust, tension, tilt, cable angle, optional body rate,
+      load speed, rotor thrusts and obstacle clearance of the cable segment).
 
 Objective
     :math:`w_T / s + w_p\,\nu\, s^{2r-1}\,\mathrm{tr}(P^T G_r P) + w_\tau\,\nu\,
@@ -37,6 +36,7 @@ import scipy.sparse
 
 from dynamics.flatness import N_PARAMS, flatness_function
 
+from .limits import n_parameters, nlp_rows, row_names
 from .spline import basis_matrix, clamped_uniform_knots, derivative_gram
 
 __all__ = ["Structure", "get_solver", "solve_nlp"]
@@ -66,9 +66,8 @@ class Structure:
     n_ctrl: int
     n_colloc: int
     n_interior: int
-    n_obstacles: int
-    has_rate: bool
-    has_speed: bool
+    #: ``((family, rows), ...)`` of the limits table enforced (planner.limits.active_rows)
+    rows: tuple
     smoothness_order: int
     #: "lbfgs", "exact" (exact Lagrangian Hessian assembled per sample, _SampleHessian;
     #: min_time with 3+ waypoints) or "objective": exact Hessian of the objective only, the
@@ -84,65 +83,50 @@ class Structure:
     def tau_colloc(self) -> np.ndarray:
         return np.linspace(0.0, 1.0, self.n_colloc)
 
+    @property
+    def n_lp(self) -> int:
+        """Length of one sample's limit-parameter vector (planner.limits.row_parameters)."""
+        return max(n_parameters(self.rows), 1)
+
     def con_names(self) -> list[str]:
         """Names of the per-sample constraints, in row order."""
-        names = ["thrust", "tension", "tilt", "cable_angle"]
-        if self.has_rate:
-            names.append("body_rate")
-        if self.has_speed:
-            names.append("load_speed")
-        names += [f"obstacle_{k}" for k in range(self.n_obstacles)]
-        return names
+        return row_names(self.rows)
 
 
-@lru_cache(maxsize=None)
-def _point_function(n_obs: int, has_rate: bool, has_speed: bool) -> ca.Function:
+@lru_cache(maxsize=32)
+def _point_function(rows: tuple) -> ca.Function:
     """Per-sample constraint vector and its Jacobian, as SX Functions.
 
     Inputs are the jet in normalised time ``Y`` (3x7, column k = d^k x_L / dtau^k), the yaw
     jet in normalised time (1x3), the time scale ``c = 1/T`` (so x_L^(k) = c^k Y_k), the
-    vehicle vector, the obstacle centres (3 x K) and the scales
-    ``(max_body_rate, max_load_speed, clearance_1..K)``; every row is O(1) at its limit.
+    vehicle vector and the limit parameters ``lp`` (bounds' scales, obstacle centres, the
+    inverse mixer: :func:`planner.limits.row_parameters`); every row is O(1) at its limit.
     Returns ``(point, point_jac)``: ``point_jac`` gives ``[g, dg/d(vec Y, c)]``.
     """
     Ytau = ca.SX.sym("Y", 3, N_XD)
     Ptau = ca.SX.sym("psi_tau", 1, 3)
     c = ca.SX.sym("c")
     p = ca.SX.sym("p", N_PARAMS)
-    C = ca.SX.sym("centres", 3, max(n_obs, 1))
-    sc = ca.SX.sym("scales", 2 + max(n_obs, 1))
+    lp = ca.SX.sym("lp", max(n_parameters(rows), 1))
     X = ca.horzcat(*[Ytau[:, k] * c ** k for k in range(N_XD)])
     Y = ca.horzcat(Ptau[0], Ptau[1] * c, Ptau[2] * c * c)
     out = flatness_function()(xL_d=X, psi_d=Y, p=p)
-    mQ, mL, g = p[0], p[1], p[3]
-    f_hover = (mQ + mL) * g
-    rows = [out["f"] / f_hover, out["tension"] / (mL * g), out["R"][8], -out["q"][2]]
-    if has_rate:
-        rows.append(ca.sumsqr(out["Omega"]) / sc[0] ** 2)
-    if has_speed:
-        rows.append(ca.sumsqr(out["vL"]) / sc[1] ** 2)
-    xL, xQ = out["xL"], out["xQ"]
-    ab = xL - xQ
-    for k in range(n_obs):
-        ck = C[:, k]
-        u = ca.fmin(ca.fmax(ca.dot(ck - xQ, ab) / ca.sumsqr(ab), 0), 1)
-        rows.append(ca.sumsqr(ck - xQ - u * ab) / sc[2 + k] ** 2)
-    gv = ca.vertcat(*rows)
-    ins = [Ytau, Ptau, c, p, C, sc]
-    names = ["Y", "psi_tau", "c", "p", "centres", "scales"]
+    gv = ca.vertcat(*nlp_rows(out, lp, p, rows))
+    ins = [Ytau, Ptau, c, p, lp]
+    names = ["Y", "psi_tau", "c", "p", "lp"]
     point = ca.Function("plan_point", ins, [gv], names, ["g"], {"cse": True})
     jac = ca.jacobian(gv, ca.vertcat(ca.vec(Ytau), c))
     point_jac = ca.Function("plan_point_jac", ins, [gv, jac], names, ["g", "jac"], {"cse": True})
     return point, point_jac
 
 
-@lru_cache(maxsize=None)
-def _point_hessian(n_obs: int, has_rate: bool, has_speed: bool) -> ca.Function:
+@lru_cache(maxsize=32)
+def _point_hessian(rows: tuple) -> ca.Function:
     """Hessian of ``lam . g`` (one sample) with respect to ``z = (vec Y, c)``, 22 x 22.
 
     Same inputs as :func:`_point_function` plus the sample's multipliers ``lam``.
     """
-    point, _ = _point_function(n_obs, has_rate, has_speed)
+    point, _ = _point_function(rows)
     ins = [ca.SX.sym(point.name_in(i), point.sparsity_in(i)) for i in range(point.n_in())]
     lam = ca.SX.sym("lam", point.size1_out(0))
     gv = point(*ins)
@@ -201,11 +185,10 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
     B0 = np.vstack([basis_matrix(knots, d, [0.0], k) for k in range(N_XD)])
     B1 = np.vstack([basis_matrix(knots, d, [1.0], k) for k in range(N_XD)])
     G = derivative_gram(knots, d, st.smoothness_order)
-    nI, nO = st.n_interior, st.n_obstacles
+    nI, n_lp = st.n_interior, st.n_lp
 
     p_layout = _layout([("veh", N_PARAMS), ("T0", 1), ("w", 3), ("psi", 3 * N),
-                        ("Wpos", nI * n), ("Wvel", nI * n), ("obs", 3 * max(nO, 1)),
-                        ("scales", 2 + max(nO, 1))])
+                        ("Wpos", nI * n), ("Wvel", nI * n), ("lp", n_lp)])
     n_p = sum(sl.stop - sl.start for sl in p_layout.values())
     x = ca.MX.sym("x", 3 * n + 1)
     p = ca.MX.sym("p", n_p)
@@ -240,11 +223,9 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
     Bs = np.transpose(Bstack, (1, 0, 2)).reshape(N * N_XD, n)
     Yin = ca.mtimes(_sparse(Bs), P).T                                 # 3 x 7N (tau jets)
     psi = ca.reshape(p[p_layout["psi"]], 1, 3 * N)                    # tau yaw jets
-    obs = ca.reshape(p[p_layout["obs"]], 3, max(nO, 1))
-    scales = p[p_layout["scales"]]
-    point, point_jac = _point_function(nO, st.has_rate, st.has_speed)
-    args = (Yin, psi, ca.repmat(c, 1, N), ca.repmat(veh, 1, N), ca.repmat(obs, 1, N),
-            ca.repmat(scales, 1, N))
+    lp = p[p_layout["lp"]]
+    point, point_jac = _point_function(st.rows)
+    args = (Yin, psi, ca.repmat(c, 1, N), ca.repmat(veh, 1, N), ca.repmat(lp, 1, N))
     gc = point.map(N, "serial")(*args)                                # n_con x N
     add("colloc", ca.vec(gc))
     g = ca.vertcat(*g_parts)
@@ -369,8 +350,8 @@ class _SampleHessian(ca.Callback):
         self.pos_s = np.searchsorted(keys, cols_s * nx + rows_s)
         self.pos_rest = np.searchsorted(keys, c_rest * nx + r_rest)
         self.nnz = keys.size
-        self.hmap = _point_hessian(st.n_obstacles, st.has_rate, st.has_speed).map(N, _MAP_MODE, 2)
-        self.n_obs = st.n_obstacles
+        self.hmap = _point_hessian(st.rows).map(N, _MAP_MODE, 2)
+        self.n_lp = st.n_lp
         self.construct("slung_convex_hessian", {})
 
     def get_n_in(self):
@@ -396,9 +377,9 @@ class _SampleHessian(ca.Callback):
 
     def _buffers(self):
         """Zero-copy evaluation buffers of the mapped sample Hessian and the rest."""
-        N, nO = self.N, max(self.n_obs, 1)
+        N = self.N
         self._in = [np.zeros(3 * N_XD * N), np.zeros(3 * N), np.zeros(N),
-                    np.zeros(N_PARAMS * N), np.zeros(3 * nO * N), np.zeros((2 + nO) * N),
+                    np.zeros(N_PARAMS * N), np.zeros(self.n_lp * N),
                     np.zeros(self.n_con * N)]
         self._H = np.zeros(22 * 22 * N)
         buf, self._hev = self.hmap.buffer()
@@ -424,18 +405,16 @@ class _SampleHessian(ca.Callback):
         lam_f = np.frombuffer(arg[2], dtype=float)
         lam_g = np.frombuffer(arg[3], dtype=float)
         n, N, lay = self.n, self.N, self.p_layout
-        nO = max(self.n_obs, 1)
         P = x[:3 * n].reshape(n, 3, order="F")
         T0 = float(p[lay["T0"]][0])
         c = x[3 * n] / T0
         # column-major layouts of the mapped inputs (3 x 7N jets: (j, k) columns)
-        Y, psi, cc, veh, obs, sc, lam = self._in
+        Y, psi, cc, veh, lpv, lam = self._in
         Y[:] = (self.Bs_sparse @ P).ravel()
         if self._p_last is None or not np.array_equal(self._p_last, p):
             psi[:] = p[lay["psi"]]
             veh[:] = np.tile(p[lay["veh"]], N)
-            obs[:] = np.tile(p[lay["obs"]][:3 * nO], N)
-            sc[:] = np.tile(p[lay["scales"]], N)
+            lpv[:] = np.tile(p[lay["lp"]], N)
             self._p_last = p.copy()
         cc[:] = c
         lam[:] = lam_g[self.colloc]
@@ -534,8 +513,7 @@ class NLPInput:
     psi_tau: np.ndarray        # (N, 3)
     Wpos: np.ndarray           # (nI, n)
     Wvel: np.ndarray           # (nI, n)
-    obs_centers: np.ndarray    # (K, 3)
-    scales: np.ndarray         # (2 + max(K, 1),) body rate, load speed, clearances
+    lp: np.ndarray             # limit parameters of one sample (planner.limits.row_parameters)
     lbg: np.ndarray
     ubg: np.ndarray
     lbx: np.ndarray
@@ -550,13 +528,12 @@ def pack_params(sv: _Solver, inp: NLPInput) -> np.ndarray:
     p[lay["T0"]] = inp.T0
     p[lay["w"]] = inp.weights
     p[lay["psi"]] = np.asarray(inp.psi_tau, dtype=float).reshape(-1)   # (j, k) order
-    p[lay["scales"]] = inp.scales
+    lp = np.asarray(inp.lp, dtype=float)
+    p[lay["lp"]] = lp if lp.size else 0.0
     nI = sv.structure.n_interior
     if nI:
         p[lay["Wpos"]] = np.asarray(inp.Wpos, dtype=float).reshape(-1, order="F")
         p[lay["Wvel"]] = np.asarray(inp.Wvel, dtype=float).reshape(-1, order="F")
-    if sv.structure.n_obstacles:
-        p[lay["obs"]] = np.asarray(inp.obs_centers, dtype=float).T.reshape(-1, order="F")
     return p
 
 

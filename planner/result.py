@@ -109,20 +109,11 @@ class PlanResult:
 
         ``thrust_lower``/``thrust_upper`` are the bounds after ``control_reserve``;
         ``tension_min`` is the mission's value or the default fraction of ``m_L g``;
-        ``max_tilt_deg``/``max_cable_angle_deg`` the mission's or the default safety limits.
+        ``max_tilt_deg``/``max_cable_angle_deg`` the mission's or the default safety limits;
+        ``rotor_lower``/``rotor_upper`` the reserved rotor range (planner.limits.enforced).
         """
         from .constraints import resolve_limits
+        from .limits import enforced
         from .options import PlanOptions
 
-        r = resolve_limits(self.mission, self.options or PlanOptions())
-        out = {"thrust_lower": r.thrust_lower, "thrust_upper": r.thrust_upper,
-               "tension_min": r.tension_min}
-        if r.tilt_deg is not None:
-            out["max_tilt_deg"] = r.tilt_deg
-        if r.cable_deg is not None:
-            out["max_cable_angle_deg"] = r.cable_deg
-        if math.isfinite(r.max_body_rate):
-            out["max_body_rate"] = r.max_body_rate
-        if math.isfinite(r.max_load_speed):
-            out["max_load_speed"] = r.max_load_speed
-        return out
+        return enforced(resolve_limits(self.mission, self.options or PlanOptions()))

@@ -26,6 +26,7 @@ from dynamics.errors import InfeasibleError, InvalidInputError, MissionError, So
 from dynamics.flatness import FlatnessMap, params_vector
 
 from .constraints import ResolvedLimits, check_samples, resolve_limits, worst_of
+from .limits import active_rows, row_parameters
 from .nlp import N_XD, NLPInput, Structure, get_solver, solve_nlp
 from .options import PlanOptions
 from .result import PlanResult
@@ -175,12 +176,10 @@ class _Problem:
         K = self.pos.shape[0]
         nseg = K - 1
         n_ctrl = 2 * N_XD + opts.ctrl_per_segment * nseg
-        lims = mission.limits
         self.structure = Structure(
             degree=opts.degree, n_ctrl=n_ctrl,
             n_colloc=samples_per_span * (n_ctrl - opts.degree) + 1, n_interior=K - 2,
-            n_obstacles=lim.n_obstacles, has_rate=lims.max_body_rate is not None,
-            has_speed=lims.max_load_speed is not None,
+            rows=active_rows(lim),
             smoothness_order=int(mission.objective.smoothness_order),
             hessian="objective" if _fixed_duration(mission) is not None else hessian)
         self.knots = self.structure.knots
@@ -342,7 +341,7 @@ def _nlp_input(prob: _Problem, sv, P, T0, tau_wp, mode, fixed_s: bool, gram):
         vu = np.array([np.full(3, np.inf) if v is None else v for v in prob.vel[1:-1]])
         lb.append(vl.reshape(-1))
         ub.append(vu.reshape(-1))
-    clo, cup, scales = _colloc_bounds(st, lim, opts, veh)
+    clo, cup, lp = row_parameters(lim, veh, opts, st.rows)
     lb.append(np.tile(clo, N))
     ub.append(np.tile(cup, N))
     lbg, ubg = np.concatenate(lb), np.concatenate(ub)
@@ -364,32 +363,8 @@ def _nlp_input(prob: _Problem, sv, P, T0, tau_wp, mode, fixed_s: bool, gram):
     psi_tau = yaw_profile(tau_wp, prob.yaw, st.tau_colloc)
     return NLPInput(veh=params_vector(veh), T0=T0, weights=weights, psi_tau=psi_tau,
                     Wpos=Wpos.reshape(nI, n), Wvel=Wvel.reshape(nI, n),
-                    obs_centers=lim.obstacle_centers, scales=scales, lbg=lbg, ubg=ubg,
+                    lp=lp, lbg=lbg, ubg=ubg,
                     lbx=lbx, ubx=ubx, x0=x0)
-
-
-def _colloc_bounds(st, lim, opts, veh):
-    """Bounds of the per-sample rows (order of ``Structure.con_names()``) and their scales."""
-    b = opts.backoff
-    fh = veh.hover_thrust
-    wL = veh.load_mass * veh.gravity
-    clo, cup = [(lim.thrust_lower + b * lim.thrust_upper) / fh, (lim.tension_min + b * wL) / wL,
-                lim.cos_tilt + b, lim.cos_cable + b], \
-        [lim.thrust_upper * (1 - b) / fh, np.inf, np.inf, np.inf]
-    scales = np.ones(2 + max(st.n_obstacles, 1))
-    if st.has_rate:
-        clo.append(-np.inf)
-        cup.append((1 - opts.rate_backoff) ** 2)
-        scales[0] = lim.max_body_rate
-    if st.has_speed:
-        clo.append(-np.inf)
-        cup.append((1 - b) ** 2)
-        scales[1] = lim.max_load_speed
-    for k in range(st.n_obstacles):
-        clo.append((1 + b) ** 2)
-        cup.append(np.inf)
-        scales[2 + k] = lim.obstacle_clearance[k]
-    return clo, cup, scales
 
 
 def _dense_check(prob: _Problem, traj: FlatTrajectory):

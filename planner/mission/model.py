@@ -50,7 +50,8 @@ OBJECTIVE_MODES = ("min_time", "fixed_time")
 #: Keys accepted at each level of a mission file.
 TOP_KEYS = ("name", "vehicle", "limits", "objective", "waypoints", "obstacles", "planner")
 LIMIT_KEYS = ("thrust_min", "thrust_max", "tension_min", "control_reserve", "max_body_rate",
-              "max_tilt_deg", "max_cable_angle_deg", "max_load_speed")
+              "max_tilt_deg", "max_cable_angle_deg", "max_load_speed", "rotor_thrust_min",
+              "rotor_thrust_max")
 OBJECTIVE_KEYS = ("mode", "duration", "smoothness_order")
 WAYPOINT_KEYS = ("position", "time", "velocity", "yaw")
 OBSTACLE_KEYS = ("center", "radius")
@@ -89,7 +90,13 @@ class Limits:
     MissionError
         ``thrust_min < 0``, ``thrust_min >= thrust_max``, ``tension_min < 0``,
         ``control_reserve`` outside [0, 0.5), a non-positive optional limit or an
-        angle limit outside (0, 180) degrees; non-numbers, NaN and inf.
+        angle limit outside (0, 180) degrees; non-numbers, NaN and inf;
+        ``rotor_thrust_min`` without ``rotor_thrust_max``, ``rotor_thrust_min < 0`` or
+        ``>= rotor_thrust_max``.
+
+    ``rotor_thrust_min``/``rotor_thrust_max`` (N per rotor, spec "Rotor model") are enforced
+    when ``rotor_thrust_max`` is given (the vehicle must then have a rotor model); the
+    control reserve narrows the rotor range the same way as the collective range.
     """
 
     thrust_min: float
@@ -100,6 +107,8 @@ class Limits:
     max_tilt_deg: Optional[float] = None        # angle(R e3, e3)
     max_cable_angle_deg: Optional[float] = None  # angle(-q, e3)
     max_load_speed: Optional[float] = None      # m/s, |v_L|
+    rotor_thrust_min: Optional[float] = None    # N per rotor (default 0 with rotor_thrust_max)
+    rotor_thrust_max: Optional[float] = None    # N per rotor
 
     def __post_init__(self) -> None:
         p = _prefix("limits")
@@ -124,8 +133,41 @@ class Limits:
                                               f"{p}.max_cable_angle_deg"),
             "max_load_speed": _optional_positive(self.max_load_speed, f"{p}.max_load_speed"),
         }
+        values.update(self._rotor_values(p))
         for k, v in values.items():
             object.__setattr__(self, k, v)
+
+    def _rotor_values(self, p: str) -> dict:
+        rmax = _optional_positive(self.rotor_thrust_max, f"{p}.rotor_thrust_max")
+        if self.rotor_thrust_min is None:
+            return {"rotor_thrust_min": 0.0 if rmax is not None else None,
+                    "rotor_thrust_max": rmax}
+        rmin = _number(self.rotor_thrust_min, f"{p}.rotor_thrust_min")
+        if rmax is None:
+            raise MissionError(f"{p}.rotor_thrust_min needs {p}.rotor_thrust_max")
+        if rmin < 0.0:
+            raise MissionError(f"{p}.rotor_thrust_min must be >= 0, got {rmin!r}")
+        if rmin >= rmax:
+            raise MissionError(f"{p}.rotor_thrust_max must be > rotor_thrust_min ({rmin!r}), "
+                               f"got {rmax!r}")
+        return {"rotor_thrust_min": rmin, "rotor_thrust_max": rmax}
+
+    @property
+    def has_rotor_limits(self) -> bool:
+        """True when the rotor thrusts are limited (``rotor_thrust_max`` given)."""
+        return self.rotor_thrust_max is not None
+
+    @property
+    def rotor_lower(self) -> float:
+        """Planned lower rotor-thrust bound after the control reserve, in N."""
+        span = self.rotor_thrust_max - self.rotor_thrust_min
+        return self.rotor_thrust_min + self.control_reserve * span
+
+    @property
+    def rotor_upper(self) -> float:
+        """Planned upper rotor-thrust bound after the control reserve, in N."""
+        span = self.rotor_thrust_max - self.rotor_thrust_min
+        return self.rotor_thrust_max - self.control_reserve * span
 
     @property
     def thrust_lower(self) -> float:
@@ -141,7 +183,8 @@ class Limits:
         """Every limit the mission set (``None`` ones omitted), for the sidecar JSON."""
         out = {"thrust_min": self.thrust_min, "thrust_max": self.thrust_max,
                "tension_min": self.tension_min, "control_reserve": self.control_reserve}
-        for k in ("max_body_rate", "max_tilt_deg", "max_cable_angle_deg", "max_load_speed"):
+        for k in ("max_body_rate", "max_tilt_deg", "max_cable_angle_deg", "max_load_speed",
+                  "rotor_thrust_min", "rotor_thrust_max"):
             v = getattr(self, k)
             if v is not None:
                 out[k] = v
@@ -316,6 +359,23 @@ class Mission:
         object.__setattr__(self, "obstacles", obs)
         self._check_waypoints()
         self._check_obstacles()
+        self._check_rotors()
+
+    def _check_rotors(self) -> None:
+        lim, veh = self.limits, self.vehicle
+        if not lim.has_rotor_limits:
+            return
+        if veh.rotors is None:
+            raise MissionError("limits.rotor_thrust_max needs the rotor model: set "
+                               "vehicle.arm_length (and rotor_layout, torque_coefficient)")
+        if 4.0 * lim.rotor_upper <= veh.hover_thrust:
+            raise MissionError(
+                f"limits.rotor_thrust_max: four rotors give at most {4 * lim.rotor_upper:.4g} N "
+                f"after control_reserve, the vehicle needs {veh.hover_thrust:.4g} N to hover")
+        if 4.0 * lim.rotor_lower >= veh.hover_thrust:
+            raise MissionError(
+                f"limits.rotor_thrust_min: four rotors give at least {4 * lim.rotor_lower:.4g} N "
+                f"after control_reserve, above the hover thrust {veh.hover_thrust:.4g} N")
 
     def _check_waypoints(self) -> None:
         wps = self.waypoints

@@ -124,6 +124,12 @@ def _summary(result: Any, mission: Any, files: list[str], wall: float) -> list[s
         f"{lim.thrust_upper:.4g} N)",
         f"min tension  {ten.min():.4g} N (limit {lim.tension_min:g} N)",
     ]
+    if "rotor_1" in s:
+        fi = np.column_stack([np.asarray(s[f"rotor_{i}"]) for i in range(1, 5)])
+        rng = (f" (limits {lim.rotor_thrust_min:g} .. {lim.rotor_thrust_max:g} N; planned "
+               f"bounds {lim.rotor_lower:.4g} .. {lim.rotor_upper:.4g} N)"
+               if lim.has_rotor_limits else " (not limited)")
+        lines.append(f"rotors       {fi.min():.4g} .. {fi.max():.4g} N{rng}")
     it = solver.get("iterations")
     st = solver.get("solve_time_s")
     status = solver.get("status", "")

@@ -108,6 +108,15 @@ def _limits_tuple(limits) -> tuple[float, float] | None:
     return lo, hi
 
 
+def _rotor_range(limits) -> tuple[float, float] | None:
+    """The physical rotor thrust range (N) of the limits, or ``None`` when not limited."""
+    get = limits.get if isinstance(limits, Mapping) else (lambda k: getattr(limits, k, None))
+    if limits is None or get("rotor_thrust_max") is None:
+        return None
+    lo = get("rotor_thrust_min")
+    return (0.0 if lo is None else float(lo)), float(get("rotor_thrust_max"))
+
+
 class _Extended:
     """The reference held at its final value after ``duration`` (for ``extra_time``)."""
 
@@ -178,6 +187,11 @@ def verify(reference, params: VehicleParams, options: VerifyOptions | None = Non
                               thrust_min=lim[0] if lim else 0.0,
                               thrust_max=lim[1] if lim else math.inf)
     ctrl = HybridController(params, ref, options=copts, **dict(controller_gains or {}))
+    rotor_range = _rotor_range(limits) if params.rotors is not None else None
+    if rotor_range is not None and options.saturate:
+        from controllers.allocation import RotorAllocated
+
+        ctrl = RotorAllocated(ctrl, params.rotors, *rotor_range)
     plant = params.replace(load_mass=params.load_mass * (1.0 + options.load_mass_error),
                            cable_length=params.cable_length * (1.0 + options.cable_length_error))
     x0 = initial_state(reference, params, position_offset=options.position_offset,
@@ -201,6 +215,7 @@ def verify(reference, params: VehicleParams, options: VerifyOptions | None = Non
     sat_mask = np.zeros(t.size, bool)
     if lim is not None:
         sat_mask = (f_cmd < lim[0]) | (f_cmd > lim[1])
+    rotor_sat = ctrl.saturated(sim.inputs) if hasattr(ctrl, "saturated") else None
     settled = t >= options.settle_time - 1e-12
     e_fin = np.where(finite, err, np.inf)
 
@@ -223,6 +238,8 @@ def verify(reference, params: VehicleParams, options: VerifyOptions | None = Non
         "peak_thrust": _mx(sim.inputs[:, 0]),
         "slack_time": float(np.sum(w[~mask_t])),
         "saturation_time": float(np.sum(w[sat_mask])),
+        "rotor_saturation_time": (float(np.sum(w[rotor_sat])) if rotor_sat is not None
+                                  else float("nan")),
         "events": len(sim.events),
     }
     wall = float(sim.stats.get("wall_time", float("nan")))

@@ -1,0 +1,154 @@
+"""The rotor model (spec "Rotor model"): mixer, validation, planning and allocation.
+
+Tolerances: the mixer is checked to 1e-12 (closed forms in double precision); planned rotor
+thrusts to the dense check's relative tolerance ``PlanOptions().check_tol`` of the rotor
+range (the planner's stated guarantee between its constraint samples).
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from dynamics.errors import MissionError
+from dynamics.params import VehicleParams
+from dynamics.rotors import RotorModel, allocate
+from planner.api import plan
+from planner.options import PlanOptions
+from slung.io.mission_toml import mission_from_toml_string
+
+BASE = """
+[vehicle]
+quad_mass = 0.5
+load_mass = 0.087
+cable_length = 1.0
+inertia = [0.00232, 0.00232, 0.004]
+{vehicle}
+[limits]
+thrust_min = 0.5
+thrust_max = 12.0
+{limits}
+[[waypoints]]
+position = [0.0, 0.0, 0.0]
+[[waypoints]]
+position = [3.0, 0.0, 0.0]
+"""
+ROTOR_VEH = 'arm_length = 0.17\nrotor_layout = "x"\ntorque_coefficient = 0.016\n'
+ROTOR_LIM = "rotor_thrust_min = 0.125\nrotor_thrust_max = 3.0\n"
+
+
+def mission(vehicle=ROTOR_VEH, limits=ROTOR_LIM):
+    return mission_from_toml_string(BASE.format(vehicle=vehicle, limits=limits))
+
+
+def test_mixer_against_hand_computed_layouts():
+    d, c = 0.17, 0.016
+    h = d / math.sqrt(2.0)
+    # "x": rotors at 45, 135, 225, 315 deg; M_x = d sin(th) f, M_y = -d cos(th) f
+    x = np.array([[1, 1, 1, 1], [h, h, -h, -h], [-h, h, h, -h], [c, -c, c, -c]])
+    plus = np.array([[1, 1, 1, 1], [0, d, 0, -d], [-d, 0, d, 0], [c, -c, c, -c]])
+    np.testing.assert_allclose(RotorModel(d, "x", c).mixer, x, atol=1e-12)
+    np.testing.assert_allclose(RotorModel(d, "+", c).mixer, plus, atol=1e-12)
+    rm = RotorModel.reference()
+    fi = np.array([[0.5, 1.0, 1.5, 2.0]])
+    u = fi @ rm.mixer.T
+    np.testing.assert_allclose(rm.thrusts(u[:, 0], u[:, 1:]), fi, atol=1e-12)
+
+
+@pytest.mark.parametrize("vehicle, limits, message", [
+    ("arm_length = 0.0\n", ROTOR_LIM, "vehicle.arm_length must be a finite number > 0"),
+    ("arm_length = -0.1\n", ROTOR_LIM, "vehicle.arm_length must be a finite number > 0"),
+    ("arm_length = nan\n", ROTOR_LIM, "vehicle.arm_length must be a finite number > 0"),
+    ('arm_length = 0.17\nrotor_layout = "h"\n', ROTOR_LIM, "vehicle.rotor_layout must be one of"),
+    ("arm_length = 0.17\ntorque_coefficient = -0.01\n", ROTOR_LIM,
+     "vehicle.torque_coefficient must be a finite number > 0"),
+    ('rotor_layout = "x"\n', "", "vehicle.rotor_layout needs vehicle.arm_length"),
+    ("", ROTOR_LIM, "limits.rotor_thrust_max needs the rotor model"),
+    (ROTOR_VEH, "rotor_thrust_min = 3.0\nrotor_thrust_max = 2.0\n",
+     "limits.rotor_thrust_max must be > rotor_thrust_min"),
+    (ROTOR_VEH, "rotor_thrust_min = -0.1\nrotor_thrust_max = 2.0\n",
+     "limits.rotor_thrust_min must be >= 0"),
+    (ROTOR_VEH, "rotor_thrust_min = 0.1\n", "limits.rotor_thrust_min needs limits.rotor_thrust_max"),
+    (ROTOR_VEH, "rotor_thrust_max = 1.5\n", "four rotors give at most"),
+    (ROTOR_VEH, "rotor_thrust_min = 1.6\nrotor_thrust_max = 3.0\n", "four rotors give at least"),
+])
+def test_bad_rotor_inputs_are_one_line_errors(vehicle, limits, message):
+    with pytest.raises(MissionError) as exc:
+        mission(vehicle, limits)
+    text = str(exc.value)
+    assert message in text and "\n" not in text
+
+
+def test_rotor_fields_round_trip_to_sidecar():
+    m = mission()
+    d = m.vehicle.to_dict()
+    assert d["arm_length"] == 0.17 and d["rotor_layout"] == "x"
+    assert VehicleParams.from_mapping(d) == m.vehicle
+    assert m.limits.to_dict()["rotor_thrust_max"] == 3.0
+
+
+@pytest.fixture(scope="module")
+def rotor_plan():
+    return plan(mission())
+
+
+def test_plan_with_active_rotor_limit(rotor_plan):
+    """A min-time rest-to-rest move rides the rotor limit; every row stays inside it."""
+    lim = rotor_plan.mission.limits
+    tol = PlanOptions().check_tol * lim.rotor_upper
+    dense = rotor_plan.samples(0.002)
+    fi = np.column_stack([dense[f"rotor_{i}"] for i in range(1, 5)])
+    assert fi.max() <= lim.rotor_upper + tol and fi.min() >= lim.rotor_lower - tol
+    # active: the optimum uses the rotor range (it binds, not only the collective thrust)
+    assert fi.max() >= lim.rotor_upper - 0.02 * (lim.rotor_upper - lim.rotor_lower)
+    assert "rotor_upper" in rotor_plan.stats["dense_check_margins"]
+    enf = rotor_plan.enforced_limits()
+    assert enf["rotor_upper"] == pytest.approx(lim.rotor_upper)
+    # without rotor limits the same move asks for a rotor thrust outside the range
+    free = plan(mission(limits=""))
+    fr = np.column_stack([free.samples(0.002)[f"rotor_{i}"] for i in range(1, 5)])
+    assert fr.max() > lim.rotor_upper + tol or fr.min() < lim.rotor_lower - tol
+    assert free.duration < rotor_plan.duration
+
+
+def _allocate_np(u, lo, hi):
+    U = ca.SX.sym("u", 4)
+    ur, fi = allocate(U, RotorModel.reference().mixer, lo, hi)
+    F = ca.Function("a", [U], [ur, fi])
+    a, b = F(u)
+    return np.array(a).ravel(), np.array(b).ravel()
+
+
+def test_allocation_priorities():
+    lo, hi = 0.125, 3.0
+    A = RotorModel.reference().mixer
+    # feasible command: unchanged
+    u = A @ np.array([1.0, 1.2, 1.4, 1.1])
+    ur, fi = _allocate_np(u, lo, hi)
+    np.testing.assert_allclose(ur, u, atol=1e-12)
+    # a yaw moment no rotor set can make: thrust and roll/pitch kept, yaw clipped
+    u = np.array([6.0, 0.05, -0.03, 4.8])
+    ur, fi = _allocate_np(u, lo, hi)
+    assert np.all(fi >= lo - 1e-12) and np.all(fi <= hi + 1e-12)
+    np.testing.assert_allclose(ur[:3], u[:3], atol=1e-12)
+    assert 0 < ur[3] < 0.1
+    # excessive roll moment: thrust kept, roll scaled, yaw dropped last
+    u = np.array([6.0, 2.0, 0.0, 0.01])
+    ur, fi = _allocate_np(u, lo, hi)
+    assert ur[0] == pytest.approx(6.0) and 0 < ur[1] < 2.0
+    assert np.all(fi >= lo - 1e-12) and np.all(fi <= hi + 1e-12)
+    # thrust beyond four rotors: clipped to 4 hi
+    ur, fi = _allocate_np(np.array([20.0, 0, 0, 0]), lo, hi)
+    assert ur[0] == pytest.approx(4 * hi)
+
+
+def test_verify_reports_rotor_saturation(rotor_plan):
+    from slung.verify import verify_result
+
+    rep = verify_result(rotor_plan)
+    assert rep.success
+    assert rep.metrics["rotor_saturation_time"] == pytest.approx(0.0, abs=0.01)
+    assert "rotor saturated for" in rep.to_text()
