@@ -161,6 +161,12 @@ def test_min_time_is_at_a_limit(results, name):
         np.degrees(np.arccos(s["R"][:, 2, 2].min())) >= 0.99 * e["tilt"],
         np.degrees(np.arccos((-s["q"][:, 2]).min())) >= 0.99 * e["cable"],
     ]
+    lim = r.mission.limits
+    if lim.has_rotor_limits:   # the rotor range (planner.limits "rotor") binds as well
+        fi = np.column_stack([s[f"rotor_{i}"] for i in range(1, 5)])
+        span = lim.rotor_upper - lim.rotor_lower
+        active += [fi.max() >= lim.rotor_upper - 0.01 * span,
+                   fi.min() <= lim.rotor_lower + 0.01 * span]
     assert any(active), active
 
 

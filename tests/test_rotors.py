@@ -71,7 +71,8 @@ def test_mixer_against_hand_computed_layouts():
      "limits.rotor_thrust_max must be > rotor_thrust_min"),
     (ROTOR_VEH, "rotor_thrust_min = -0.1\nrotor_thrust_max = 2.0\n",
      "limits.rotor_thrust_min must be >= 0"),
-    (ROTOR_VEH, "rotor_thrust_min = 0.1\n", "limits.rotor_thrust_min needs limits.rotor_thrust_max"),
+    (ROTOR_VEH, "rotor_thrust_min = 0.1\n",
+     "limits.rotor_thrust_min needs limits.rotor_thrust_max"),
     (ROTOR_VEH, "rotor_thrust_max = 1.5\n", "four rotors give at most"),
     (ROTOR_VEH, "rotor_thrust_min = 1.6\nrotor_thrust_max = 3.0\n", "four rotors give at least"),
 ])

@@ -239,7 +239,7 @@ def verify(reference, params: VehicleParams, options: VerifyOptions | None = Non
         "slack_time": float(np.sum(w[~mask_t])),
         "saturation_time": float(np.sum(w[sat_mask])),
         "rotor_saturation_time": (float(np.sum(w[rotor_sat])) if rotor_sat is not None
-                                  else float("nan")),
+                                  else None),
         "events": len(sim.events),
     }
     wall = float(sim.stats.get("wall_time", float("nan")))

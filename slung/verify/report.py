@@ -39,7 +39,7 @@ class VerificationReport:
         ``load_error_final`` (m); ``Psi_R_max``, ``Psi_R_final``, ``Psi_q_max``,
         ``Psi_q_final`` (against the controller's commands, taut samples for ``Psi_q``);
         ``min_tension``, ``peak_thrust`` (N); ``slack_time``, ``saturation_time``,
-        ``rotor_saturation_time`` (s; NaN without a rotor model and rotor limits);
+        ``rotor_saturation_time`` (s; ``None`` without a rotor model and rotor limits);
         ``events`` (mode switches).
     simulation : SimulationResult
     t : ndarray (N,)
@@ -101,7 +101,7 @@ class VerificationReport:
             f"{m['saturation_time']:.3f} s",
             *([f"  rotors         allocated with per-rotor limits; a rotor saturated for "
                f"{m['rotor_saturation_time']:.3f} s"]
-              if m.get('rotor_saturation_time') == m.get('rotor_saturation_time') else []),
+              if m.get('rotor_saturation_time') is not None else []),
             f"  simulation     {self.simulation.message}; {self.stats['wall_time']:.2f} s wall "
             f"({self.stats['real_time_factor']:.0f}x real time)",
         ]
