@@ -45,8 +45,8 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import brentq
 
-from .errors import InvalidInputError, SimulationError
-from .models import (
+from ..errors import InvalidInputError, SimulationError
+from ..models import (
     N_PARAMS,
     params_vector,
     retaut_reset,
@@ -58,9 +58,9 @@ from .models import (
     taut_tension,
     taut_to_slack,
 )
-from .params import VehicleParams
-from .so3 import orthogonality_error, project_to_so3, project_to_so3_ca
-from .state import (
+from ..params import VehicleParams
+from ..so3 import orthogonality_error, project_to_so3, project_to_so3_ca
+from ..state import (
     F_OMEGA,
     F_OMEGA_BODY,
     F_Q,
