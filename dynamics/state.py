@@ -47,6 +47,7 @@ S_VQ = slice(9, 12)
 # common to both
 IDX_R = slice(12, 21)
 IDX_OMEGA_BODY = slice(21, 24)
+IDX_ATTITUDE = slice(12, 24)     # R and Omega together (the attitude block)
 # full layout
 F_XL = slice(0, 3)
 F_VL = slice(3, 6)
@@ -56,6 +57,7 @@ F_Q = slice(12, 15)
 F_OMEGA = slice(15, 18)
 F_R = slice(18, 27)
 F_OMEGA_BODY = slice(27, 30)
+F_ATTITUDE = slice(18, 30)       # R and Omega together (the attitude block)
 
 
 def taut_state(x_L, v_L, q, omega, R, Omega) -> np.ndarray:

@@ -398,6 +398,7 @@ def test_non_finite_and_divergence_statuses():
     ({"divergence_limit": 0}, InvalidInputError, "divergence_limit"),
     ({"progress": 5}, InvalidInputError, "progress"),
     ({"fast": "yes"}, InvalidInputError, "fast must be"),
+    ({"allow_negative_thrust": 1.5}, InvalidInputError, "allow_negative_thrust must be"),
     ({"fast": True, "controller": lambda t, s: np.zeros(4)}, InvalidInputError, "casadi_law"),
     ({"controller": lambda t, s: np.zeros(3)}, SimulationError, "4 numbers"),
     ({"controller": lambda t, s: 1 / 0}, SimulationError, "ZeroDivisionError"),
@@ -496,3 +497,74 @@ def test_jit_fast_path_matches_vm(tmp_path, monkeypatch):
         assert "unavailable" in jit.stats["jit"]
     with pytest.raises(InvalidInputError, match="jit must be"):
         simulate(REF, x0, "taut", c, 0.01, jit="yes")
+
+
+# ------------------------------------------------------------------------------ negative thrust
+class ThrustDrop(Constant):
+    """Hover thrust, then ``f_after`` from ``t_drop`` on (numpy and casadi, both paths)."""
+
+    def __init__(self, t_drop, f_after=-0.5):
+        super().__init__([REF.hover_thrust, 0, 0, 0])
+        self.t_drop, self.f_after = t_drop, f_after
+
+    def __call__(self, t, s):
+        return np.array([self.f_after if t >= self.t_drop else REF.hover_thrust, 0, 0, 0])
+
+    def casadi_law(self):
+        t, x, taut, r = ca.SX.sym("t"), ca.SX.sym("x", 30), ca.SX.sym("taut"), ca.SX.sym("r", 0)
+        f = ca.if_else(t >= self.t_drop, self.f_after, REF.hover_thrust)
+        return ca.Function("drop", [t, x, taut, r], [ca.vertcat(f, 0, 0, 0)])
+
+
+@pytest.mark.parametrize("fast", [False, True], ids=["generic", "fast"])
+@pytest.mark.parametrize("t_drop, t_msg", [(0.0, "0"), (0.1225, "0.123"), (0.45, "0.45"),
+                                           (0.4995, "0.5")],
+                         ids=["first_step", "first_chunk", "last_chunk", "final_input"])
+def test_negative_thrust_raises_with_time_and_value(fast, t_drop, t_msg):
+    """f < 0 at any step start (or in the final, recorded input) is rejected on both paths."""
+    x0 = _swinging_hover_state()
+    with pytest.raises(SimulationError) as info:
+        simulate(REF, x0, "taut", ThrustDrop(t_drop), 0.5, dt=1e-3, fast=fast)
+    msg = str(info.value)
+    assert "\n" not in msg and "negative thrust" in msg and "allow_negative_thrust" in msg
+    assert f"f = -0.5 N at t = {t_msg} s" in msg
+
+
+@pytest.mark.parametrize("fast", [False, True], ids=["generic", "fast"])
+def test_negative_thrust_allowed_with_flag(fast):
+    x0 = _swinging_hover_state()
+    res = simulate(REF, x0, "taut", ThrustDrop(0.1225), 0.5, dt=1e-3, fast=fast,
+                   allow_negative_thrust=True)
+    assert res.success and res.stats["path"] == ("fast" if fast else "generic")
+    assert np.all(res.thrust[res.t >= 0.123] == -0.5) and np.all(res.thrust[res.t < 0.12] > 0)
+    # zero thrust is not negative: allowed without the flag
+    assert simulate(REF, x0, "taut", Constant([0.0, 0, 0, 0]), 0.05, fast=fast).success
+
+
+def test_negative_thrust_paths_agree():
+    x0 = _swinging_hover_state()
+    runs = [simulate(REF, x0, "taut", ThrustDrop(0.1225), 0.5, fast=f, allow_negative_thrust=True)
+            for f in (False, True)]
+    np.testing.assert_allclose(runs[0].full, runs[1].full, rtol=0, atol=1e-12)
+    assert [e.kind for e in runs[0].events] == [e.kind for e in runs[1].events]
+
+
+# ------------------------------------------------------------------------------ fused-law cache
+def test_fused_law_cache_is_bounded_lru():
+    from dynamics.simulate.fused import FUSED_CACHE, FusedLawCache
+
+    assert FUSED_CACHE.maxsize >= 1
+    cache = FusedLawCache(maxsize=2)
+    laws = [Constant([f, 0, 0, 0]).casadi_law() for f in (1.0, 2.0, 3.0)]
+    first, note = cache.get(laws[0], 0, 0, 5)
+    assert note == "" and len(cache) == 1
+    assert cache.get(laws[0], 0, 0, 5)[0] is first              # hit: same Functions
+    cache.get(laws[1], 0, 0, 5)
+    cache.get(laws[0], 0, 0, 5)                                 # laws[0] most recently used
+    cache.get(laws[2], 0, 0, 5)                                 # evicts laws[1]
+    assert len(cache) == 2 and cache.get(laws[0], 0, 0, 5)[0] is first
+    cache.clear()
+    assert len(cache) == 0 and cache.get(laws[0], 0, 0, 5)[0] is not first
+    assert len(FusedLawCache(maxsize=0).get(laws[0], 0, 0, 5)[0]) == 2   # built, not kept
+    with pytest.raises(InvalidInputError, match="maxsize"):
+        FusedLawCache(maxsize=-1)
