@@ -63,7 +63,7 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--derivatives", default="computed",
                    help="command derivatives: computed (default), nominal (paper), model")
     p.add_argument("--no-saturation", action="store_true",
-                   help="do not clip the thrust to the sidecar's limits")
+                   help="do not clip the thrust (to the sidecar's limits, or f >= 0)")
     p.add_argument("--plot", metavar="PREFIX",
                    help="write PREFIX_errors.png and PREFIX_paths.png")
     p.set_defaults(_verify_command=True)

@@ -240,7 +240,8 @@ def limit_position_error(ex, options):
 
 
 def saturate_thrust(f, options):
-    """Clip ``f`` to ``[thrust_min, thrust_max]`` when ``options.saturate``."""
+    """Clip ``f`` to ``[thrust_min, thrust_max]`` when ``options.saturate`` (the default:
+    ``f >= 0``, and ``f <= thrust_max`` when finite)."""
     if not options.saturate:
         return f
     hi = options.thrust_max if np.isfinite(options.thrust_max) else 1e300

@@ -167,9 +167,14 @@ class ControllerOptions:
         at zero error, but it feeds the measured ``Omega`` back into ``Omega_c``.
         Far from the reference both are blended with the nominal values (``blend_width``).
     saturate : bool
-        Clip the thrust to ``[thrust_min, thrust_max]``.
+        Clip the thrust to ``[thrust_min, thrust_max]`` (default ``True``: with the default
+        limits the commanded thrust is ``f >= 0``, since propellers cannot push; with a known
+        ``thrust_max`` also ``f <= thrust_max``). ``saturate=False`` is the explicit opt-out:
+        the raw ``f = F . R e3`` of eq. (32), negative when the vehicle is flipped. The
+        monitors always report the unsaturated command.
     thrust_min, thrust_max : float
-        Thrust limits in N (``0 <= thrust_min < thrust_max``), used when ``saturate``.
+        Thrust limits in N (``0 <= thrust_min < thrust_max``; default ``0`` and ``inf``), used
+        when ``saturate``.
     q_command : {"load_force", "paper"}
         Load position mode: ``"paper"`` uses eq. (36), ``q_c = -A/|A|``; ``"load_force"``
         (default) drops the ``m_Q l |q'|^2 q`` term of (37) from the direction (kept in
@@ -194,7 +199,7 @@ class ControllerOptions:
     """
 
     derivatives: str = "computed"
-    saturate: bool = False
+    saturate: bool = True
     thrust_min: float = 0.0
     thrust_max: float = math.inf
     position_error_limit: float | None = None

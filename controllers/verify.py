@@ -80,7 +80,8 @@ class VerifyOptions:
     dt : float
         Simulation step, s, in (0, 0.01].
     saturate : bool
-        Clip the thrust to the limits (when limits are given).
+        Clip the thrust to the limits, or to ``f >= 0`` when no limits are given (default;
+        ``False``: the raw thrust command, see :class:`ControllerOptions`).
     derivatives : {"nominal", "computed", "model"}
         Command-derivative choice of the controller (see :class:`ControllerOptions`).
     extra_time : float
@@ -387,7 +388,7 @@ def verify(reference, params: VehicleParams, options: VerifyOptions | None = Non
     ref = _Extended(reference, t_final) if options.extra_time > 0 else reference
 
     copts = ControllerOptions(derivatives=options.derivatives,
-                              saturate=bool(options.saturate and lim is not None),
+                              saturate=options.saturate,
                               thrust_min=lim[0] if lim else 0.0,
                               thrust_max=lim[1] if lim else math.inf)
     ctrl = HybridController(params, ref, options=copts, **dict(controller_gains or {}))
@@ -411,9 +412,8 @@ def verify(reference, params: VehicleParams, options: VerifyOptions | None = Non
     w = np.append(w, 0.0)
     mask_t = sim.taut
     f_cmd = mon["f_cmd"]
-    sat_mask = np.zeros(t.size, bool)
-    if lim is not None:
-        sat_mask = (f_cmd < lim[0]) | (f_cmd > lim[1])
+    lo, hi = lim if lim is not None else (0.0, math.inf)
+    sat_mask = (f_cmd < lo) | (f_cmd > hi)
     settled = t >= options.settle_time - 1e-12
     e_fin = np.where(finite, err, np.inf)
 
