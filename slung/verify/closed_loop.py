@@ -183,7 +183,7 @@ def verify(reference, params: VehicleParams, options: VerifyOptions | None = Non
     ref = _Extended(reference, t_final) if options.extra_time > 0 else reference
 
     copts = ControllerOptions(derivatives=options.derivatives,
-                              saturate=bool(options.saturate and lim is not None),
+                              saturate=options.saturate,
                               thrust_min=lim[0] if lim else 0.0,
                               thrust_max=lim[1] if lim else math.inf)
     ctrl = HybridController(params, ref, options=copts, **dict(controller_gains or {}))
@@ -212,9 +212,8 @@ def verify(reference, params: VehicleParams, options: VerifyOptions | None = Non
     w = np.append(w, 0.0)
     mask_t = sim.taut
     f_cmd = mon["f_cmd"]
-    sat_mask = np.zeros(t.size, bool)
-    if lim is not None:
-        sat_mask = (f_cmd < lim[0]) | (f_cmd > lim[1])
+    lo, hi = lim if lim is not None else (0.0, math.inf)
+    sat_mask = (f_cmd < lo) | (f_cmd > hi)
     rotor_sat = ctrl.saturated(sim.inputs) if hasattr(ctrl, "saturated") else None
     settled = t >= options.settle_time - 1e-12
     e_fin = np.where(finite, err, np.inf)

@@ -62,7 +62,8 @@ class VerifyOptions:
     dt : float
         Simulation step, s, in (0, 0.01].
     saturate : bool
-        Clip the thrust to the limits (when limits are given).
+        Clip the thrust to the limits, or to ``f >= 0`` when no limits are given (default;
+        ``False``: the raw thrust command, see :class:`ControllerOptions`).
     derivatives : {"nominal", "computed", "model"}
         Command-derivative choice of the controller (see :class:`ControllerOptions`).
     extra_time : float
