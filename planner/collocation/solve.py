@@ -98,8 +98,8 @@ import numpy as np
 from dynamics.errors import InfeasibleError, InvalidInputError, SolverError
 from dynamics.models import params_vector, taut_dynamics
 
-from .nlp import ProgressCallback
-from .options import _LINEAR_SOLVERS, _check, validated_replace
+from ..nlp import ProgressCallback
+from ..options import _LINEAR_SOLVERS, _check, validated_replace
 
 __all__ = ["CollocationOptions", "CollocationResult", "plan_collocation",
            "collocation_dynamics", "quat_to_rot_ca", "NX", "NV"]
