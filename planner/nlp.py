@@ -36,6 +36,7 @@ import numpy as np
 import scipy.sparse
 
 from dynamics.flatness import N_PARAMS, flatness_function
+from dynamics.geometry import segment_distance_sq_ca
 
 from .spline import basis_matrix, clamped_uniform_knots, derivative_gram
 
@@ -121,12 +122,10 @@ def _point_function(n_obs: int, has_rate: bool, has_speed: bool) -> ca.Function:
         rows.append(ca.sumsqr(out["Omega"]) / sc[0] ** 2)
     if has_speed:
         rows.append(ca.sumsqr(out["vL"]) / sc[1] ** 2)
-    xL, xQ = out["xL"], out["xQ"]
-    ab = xL - xQ
+    xQ = out["xQ"]
+    ab = out["xL"] - xQ
     for k in range(n_obs):
-        ck = C[:, k]
-        u = ca.fmin(ca.fmax(ca.dot(ck - xQ, ab) / ca.sumsqr(ab), 0), 1)
-        rows.append(ca.sumsqr(ck - xQ - u * ab) / sc[2 + k] ** 2)
+        rows.append(segment_distance_sq_ca(C[:, k], xQ, ab) / sc[2 + k] ** 2)
     gv = ca.vertcat(*rows)
     ins = [Ytau, Ptau, c, p, C, sc]
     names = ["Y", "psi_tau", "c", "p", "centres", "scales"]
