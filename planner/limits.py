@@ -82,11 +82,9 @@ def _sumsqr(v):
 
 def _segment_dist2(c, xQ, xL):
     """Squared distance from ``c`` to the segment x_Q..x_L (casadi; C^1)."""
-    import casadi as ca
+    from dynamics.geometry import segment_distance_sq_ca
 
-    ab = xL - xQ
-    u = ca.fmin(ca.fmax(ca.dot(c - xQ, ab) / ca.sumsqr(ab), 0), 1)
-    return ca.sumsqr(c - xQ - u * ab)
+    return segment_distance_sq_ca(c, xQ, xL - xQ)
 
 
 def _rotor_thrusts_np(S, lim) -> np.ndarray:

@@ -1,0 +1,301 @@
+"""Levels, mesh refinement and the public :func:`plan_collocation` (see :mod:`planner.collocation`).
+
+One *level* (:func:`_solve_level`) builds the NLP on a fixed mesh
+(:func:`planner.collocation.transcription._build_nlp`), solves it with Ipopt and reads the
+polynomials off the solution; :func:`plan_collocation` runs the pre-checks, the dense check
+after every level and doubles the mesh while that check fails.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from typing import Callable, Optional
+
+import casadi as ca
+import numpy as np
+
+from dynamics.errors import InfeasibleError, InvalidInputError, SolverError
+
+from ..nlp import ProgressCallback
+from .context import _context
+from .guess import _guess_from_plan, _initial_guess
+from .model import I_Q, I_QUAT, I_W, NV, NX
+from .options import CollocationOptions
+from .result import CollocationResult
+from .transcription import _NLP, _build_nlp
+
+__all__ = ["plan_collocation"]
+
+
+# ------------------------------------------------------------------ one level ----------------
+
+def _ipopt_options(opts: CollocationOptions, spent: float) -> dict:
+    """Ipopt options of one level; the time limits less the ``spent`` seconds (s)."""
+    # measured on this machine (rest-to-rest, 1.1k variables): mumps_scaling = 0 (the default
+    # 77 stalls at ~1e-6 steps: 670 iterations), AMD ordering (pivot_order 0) 2-3x faster
+    # than MUMPS' automatic choice on the banded collocation KKT matrix.
+    ipopt = {"tol": opts.tol, "max_iter": opts.max_iter, "print_level": opts.print_level,
+             "linear_solver": opts.linear_solver, "mumps_scaling": 0,
+             "mumps_pivot_order": 0, "sb": "yes", "mu_strategy": "adaptive"}
+    if opts.max_cpu_time is not None:
+        ipopt["max_cpu_time"] = max(float(opts.max_cpu_time) - spent, 1e-3)
+    if opts.max_wall_time is not None:
+        ipopt["max_wall_time"] = max(float(opts.max_wall_time) - spent, 1e-3)
+    return ipopt
+
+
+def _nlp_solver(nlp: _NLP, opts: CollocationOptions, spent: float, progress) -> tuple:
+    """``(solver, callback)``: the casadi Ipopt solver of ``nlp`` and its progress callback.
+
+    The callback (None without ``progress``) must stay referenced while the solver runs.
+    """
+    nlp_opts = {"ipopt": _ipopt_options(opts, spent), "print_time": False,
+                "expand": opts.expand, "error_on_fail": False}
+    cb = None
+    if progress is not None:
+        cb = ProgressCallback(nlp.w.numel(), nlp.g.numel(), name="collocation_progress")
+        cb.target, cb.lbg, cb.ubg = progress, nlp.lbg, nlp.ubg
+        nlp_opts["iteration_callback"] = cb
+        nlp_opts["iteration_callback_ignore_errors"] = True
+    solver = ca.nlpsol("collocation", "ipopt", {"x": nlp.w, "f": nlp.J, "g": nlp.g}, nlp_opts)
+    return solver, cb
+
+
+def _extract(nlp: _NLP, sol: dict, S: np.ndarray) -> dict:
+    """Node states ``Ym`` (SI), durations ``Tseg``, mesh times, interval values, infeasibility."""
+    mesh = nlp.mesh
+    N, d = mesh.N, mesh.d
+    wopt = np.asarray(sol["x"]).ravel()
+    o = NX * (N + 1)
+    Ym_v = wopt[:o].reshape((NX, N + 1), order="F") * S[:, None]
+    Yc_v = wopt[o:o + NX * N * d].reshape((NX, N * d), order="F") * S[:, None]
+    Tv = wopt[o + NX * N * d + NV * N:]
+    mesh_t = mesh.node_times([np.sum(Tv[:s]) for s in range(mesh.n_seg)], Tv)
+    values = np.empty((N, d + 1, NX))
+    values[:, 0, :] = Ym_v[:, :N].T
+    values[:, 1:, :] = Yc_v.T.reshape(N, d, NX)
+    g_val = np.asarray(sol["g"]).ravel()
+    infeas = float(np.max(np.concatenate([np.maximum(nlp.lbg - g_val, 0.0),
+                                          np.maximum(g_val - nlp.ubg, 0.0)])))
+    return {"nlp_infeasibility": infeas, "mesh_t": mesh_t, "values": values,
+            "Ym": Ym_v, "Tseg": Tv}
+
+
+def _solve_level(ctx, n: int, Tg: np.ndarray, guess, progress, spent: float = 0.0) -> dict:
+    """Build and solve the NLP with ``n`` intervals per segment; returns a dict of numbers.
+
+    ``spent`` (s) is the time already used by earlier refinement levels: the Ipopt time limits
+    apply to the whole :func:`plan_collocation` call.
+    """
+    t_setup0 = time.perf_counter()
+    nlp = _build_nlp(ctx, n, Tg, guess)
+    spent += time.perf_counter() - t_setup0
+    solver, _cb = _nlp_solver(nlp, ctx.opts, spent, progress)
+    setup_time = time.perf_counter() - t_setup0
+
+    t0 = time.perf_counter()
+    sol = solver(x0=nlp.w0, lbx=nlp.lbw, ubx=nlp.ubw, lbg=nlp.lbg, ubg=nlp.ubg)
+    solve_time = time.perf_counter() - t0
+    st = solver.stats()
+    return {"status": str(st.get("return_status", "unknown")),
+            "success": bool(st.get("success", False)),
+            "iterations": int(st.get("iter_count", 0)), "solve_time_s": solve_time,
+            "setup_time_s": setup_time, "objective": float(sol["f"]),
+            "n_variables": int(nlp.w.numel()), "n_constraints": int(nlp.g.numel()),
+            "intervals": nlp.mesh.N, **_extract(nlp, sol, ctx.S)}
+
+
+# ------------------------------------------------------------------ the planner --------------
+
+def _prechecks(mission, lim) -> None:
+    """Necessary conditions at the rest start/goal (the flat planner's checks, eqs. 5-10 at rest).
+
+    Hover ``f = (m_Q + m_L) g`` inside the planned thrust bounds, hanging tension ``m_L g >=
+    tension_min``, the hanging cable (``x_L`` to ``x_L + l e3``) clear of every obstacle.
+    """
+    from planner.constraints import segment_distance
+
+    veh = mission.vehicle
+    hover = veh.hover_thrust
+    if not lim.thrust_lower <= hover <= lim.thrust_upper:
+        which = "thrust_upper" if hover > lim.thrust_upper else "thrust_lower"
+        raise InfeasibleError(
+            f"hover thrust (m_Q + m_L) g = {hover:.4g} N is outside the usable thrust "
+            f"[{lim.thrust_lower:.4g}, {lim.thrust_upper:.4g}] N (after control_reserve)",
+            worst_violation={"constraint": which, "time": 0.0,
+                             "amount": max(hover - lim.thrust_upper, lim.thrust_lower - hover)
+                             / lim.thrust_upper})
+    hang = veh.load_mass * veh.gravity
+    if hang < lim.tension_min:
+        raise InfeasibleError(
+            f"the hanging load's tension m_L g = {hang:.4g} N is below tension_min = "
+            f"{lim.tension_min:.4g} N at rest",
+            worst_violation={"constraint": "tension", "time": 0.0,
+                             "amount": (lim.tension_min - hang) / lim.tension_scale})
+    wps = mission.waypoints
+    for k in range(lim.n_obstacles):
+        c, r = lim.obstacle_centers[k], lim.obstacle_clearance[k]
+        for i in (0, len(wps) - 1):
+            a = np.asarray(wps[i].position, dtype=float).reshape(1, 3)
+            dist = float(segment_distance(c, a + np.array([[0.0, 0.0, veh.cable_length]]), a)[0])
+            if dist < r:
+                which = "start" if i == 0 else "goal"
+                raise InfeasibleError(
+                    f"the {which} (load, cable, quadrotor hanging) is within obstacle {k} "
+                    f"(distance {dist:.3g} m < radius + margin {r:.3g} m)",
+                    worst_violation={"constraint": f"obstacle_{k}", "time": 0.0,
+                                     "amount": (r - dist) / r})
+
+
+def _validated_options(mission, options, progress) -> CollocationOptions:
+    """The options to use; raises :class:`InvalidInputError` on a bad call."""
+    from planner.mission import Mission
+
+    if not isinstance(mission, Mission):
+        raise InvalidInputError(
+            f"mission must be a planner.mission.Mission, got {type(mission).__name__}")
+    opts = CollocationOptions() if options is None else options
+    if not isinstance(opts, CollocationOptions):
+        raise InvalidInputError(
+            f"options must be a CollocationOptions, got {type(opts).__name__}")
+    if progress is not None and not callable(progress):
+        raise InvalidInputError("progress must be callable(iteration, objective, inf_pr)")
+    return opts
+
+
+def _start_guess(mission, ctx, initial_guess) -> tuple:
+    """Segment durations and state function of the first level (built-in or from a plan)."""
+    if initial_guess is None:
+        return _initial_guess(ctx)
+    if not (callable(getattr(initial_guess, "sample", None))
+            and len(getattr(initial_guess, "waypoint_times", ())) == len(mission.waypoints)):
+        raise InvalidInputError(
+            "initial_guess must be a solved plan of this mission (sample(t) and one "
+            f"waypoint time per waypoint), got {type(initial_guess).__name__}")
+    return _guess_from_plan(initial_guess)
+
+
+def _record_level(stats: dict, out: dict, level: int, n: int, degree: int) -> None:
+    """Add one level's solver numbers and the invariant errors at its nodes to ``stats``."""
+    stats["iterations"] += out["iterations"]
+    stats["solve_time_s"] += out["solve_time_s"]
+    stats["setup_time_s"] += out["setup_time_s"]
+    stats["refinements"] = level
+    for k in ("objective", "n_variables", "n_constraints", "intervals", "nlp_infeasibility"):
+        stats[k] = out[k]
+    stats["intervals_per_segment"] = n
+    stats["degree"] = degree
+    Ym = out["Ym"]
+    stats["max_unit_q_error"] = float(np.max(np.abs(np.linalg.norm(Ym[I_Q], axis=0) - 1)))
+    stats["max_unit_quat_error"] = float(
+        np.max(np.abs(np.linalg.norm(Ym[I_QUAT], axis=0) - 1)))
+    stats["max_omega_dot_q"] = float(np.max(np.abs(np.einsum("ij,ij->j", Ym[I_W], Ym[I_Q]))))
+
+
+def _level_result(mission, opts: CollocationOptions, out: dict,
+                  stats: dict) -> CollocationResult:
+    """The (not yet accepted, ``success=False``) result of one level."""
+    return CollocationResult(success=False, status=out["status"], message="", stats=stats,
+                             duration=float(out["mesh_t"][-1]), mission=mission,
+                             mesh_t=out["mesh_t"], values=out["values"], degree=opts.degree,
+                             sample_dt=opts.sample_dt, limits_dict=mission.limits.to_dict(),
+                             waypoint_times=tuple(float(v) for v in np.concatenate(
+                                 [[0.0], np.cumsum(out["Tseg"])])))
+
+
+def _dense_check(res: CollocationResult, lim, opts: CollocationOptions, stats: dict) -> dict:
+    """Worst violation of :func:`planner.constraints.check_samples` on the dense grid."""
+    from planner.constraints import check_samples, worst_of
+
+    margins = check_samples(res.samples(opts.dense_dt), lim)
+    worst = worst_of(margins)
+    stats["max_violation"] = float(worst["amount"])
+    stats["worst_constraint"] = worst["constraint"]
+    stats["dense_check_margins"] = {k: v[0] for k, v in margins.items()}
+    return worst
+
+
+def _raise_solve_failed(out: dict, worst: dict, stats: dict) -> None:
+    """Raise for an Ipopt run that did not converge (infeasible or stopped)."""
+    status, iters = out["status"], out["iterations"]
+    msg = (f"collocation solve failed: Ipopt {status} after {iters} iterations "
+           f"({out['solve_time_s']:.2f} s, {out['n_variables']} variables); worst "
+           f"violation {worst['constraint']} {worst['amount']:.3g} at "
+           f"t = {worst['time']:.3f} s")
+    if status == "Infeasible_Problem_Detected":
+        raise InfeasibleError(msg, status=status, worst_violation=worst)
+    raise SolverError(msg, status=status, worst_violation=worst, stats=dict(stats))
+
+
+def plan_collocation(mission, options: Optional[CollocationOptions] = None, *,
+                     progress: Optional[Callable[[int, float, float], None]] = None,
+                     plan_options=None, initial_guess=None) -> CollocationResult:
+    """Plan ``mission`` by full-state direct collocation (eqs. 5-10, :mod:`planner.collocation`).
+
+    Parameters
+    ----------
+    mission : planner.mission.Mission
+    options : CollocationOptions, optional
+    progress : callable(iteration, objective, inf_pr), optional
+        Called at every Ipopt iteration (the flat planner's progress signature).
+    plan_options : planner.options.PlanOptions, optional
+        Source of the default safety limits and obstacle margin (the flat planner's defaults
+        when omitted), so both methods enforce identical constraints.
+    initial_guess : PlanResult or CollocationResult, optional
+        Start from this solved plan of the same mission (its exact samples and waypoint times)
+        instead of the built-in guess: e.g. polish a flat plan by full-state collocation.
+
+    Returns
+    -------
+    CollocationResult
+        ``success`` is True (failures raise).  When the dense check fails, the mesh is refined
+        (intervals doubled, warm-started from the previous solution) up to
+        ``options.max_refinements`` times; ``stats`` sums iterations and times over all levels.
+
+    Raises
+    ------
+    InvalidInputError
+        Bad options or mission.
+    InfeasibleError
+        The mission fails the pre-checks, or Ipopt detected local infeasibility.
+    SolverError
+        Ipopt stopped without converging (iteration/time limit, restoration failure), or the
+        dense check still fails after the refinements; status, worst violation, ``stats``.
+    """
+    from planner.constraints import resolve_limits
+    from planner.options import PlanOptions
+
+    t_start = time.perf_counter()
+    opts = _validated_options(mission, options, progress)
+    popts = PlanOptions() if plan_options is None else plan_options
+    lim = resolve_limits(mission, popts)
+    _prechecks(mission, lim)
+    ctx = _context(mission, opts, lim)
+    Tg, guess = _start_guess(mission, ctx, initial_guess)
+    n = opts.intervals_per_segment
+    stats = {"method": "collocation", "iterations": 0, "solve_time_s": 0.0,
+             "setup_time_s": 0.0, "refinements": 0}
+    for level in range(opts.max_refinements + 1):
+        out = _solve_level(ctx, n, Tg, guess, progress, time.perf_counter() - t_start)
+        _record_level(stats, out, level, n, opts.degree)
+        res = _level_result(mission, opts, out, stats)
+        worst = _dense_check(res, lim, opts, stats)
+        if not out["success"]:
+            stats["total_time_s"] = time.perf_counter() - t_start
+            _raise_solve_failed(out, worst, stats)
+        if worst["amount"] <= opts.check_tol:
+            break
+        if level == opts.max_refinements:
+            stats["total_time_s"] = time.perf_counter() - t_start
+            raise SolverError(
+                f"collocation dense check failed: {worst['constraint']} violated by "
+                f"{worst['amount']:.3g} (relative) at t = {worst['time']:.3f} s after "
+                f"{level} refinements ({n} intervals per segment)", status=out["status"],
+                worst_violation=worst, stats=dict(stats))
+        # refine: double the mesh, warm start from this solution's polynomials
+        Tg, guess, n = out["Tseg"].copy(), res.state, 2 * n
+    stats["total_time_s"] = time.perf_counter() - t_start
+    msg = (f"collocation {mission.objective.mode} plan of {res.duration:.4g} s "
+           f"({stats['iterations']} Ipopt iterations, {stats['refinements']} refinements)")
+    return replace(res, success=True, message=msg, stats=stats)
