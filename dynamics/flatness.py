@@ -35,6 +35,7 @@ import numpy as np
 
 from .models import N_PARAMS, params_vector, unpack_params
 from .params import VehicleParams
+from .rotors import rotor_columns
 
 #: Names of the outputs of :func:`flatness_function`, in order.
 OUTPUT_NAMES = ("xL", "vL", "aL", "xQ", "vQ", "aQ", "q", "dq", "ddq", "omega", "domega",
@@ -216,10 +217,7 @@ class FlatnessMap:
                 out[name] = a.ravel()
             else:
                 out[name] = a.T.copy()
-        if self.params.rotors is not None:
-            fi = self.params.rotors.thrusts(out["f"], out["M"])
-            for i in range(4):
-                out[f"rotor_{i + 1}"] = fi[:, i].copy()
+        out.update(rotor_columns(self.params.rotors, out["f"], out["M"]))
         return out
 
     def at(self, reference, t) -> dict:

@@ -28,7 +28,8 @@ import numpy as np
 
 from .errors import InvalidInputError
 
-__all__ = ["RotorModel", "ROTOR_LAYOUTS", "ROTOR_KEYS", "rotor_thrusts", "allocate"]
+__all__ = ["RotorModel", "ROTOR_LAYOUTS", "ROTOR_KEYS", "rotor_thrusts", "rotor_columns",
+           "allocate"]
 
 #: Allowed ``vehicle.rotor_layout`` values -> angle of rotor 1 from body x (rad).
 ROTOR_LAYOUTS = {"x": math.pi / 4.0, "+": 0.0}
@@ -120,6 +121,15 @@ class RotorModel:
         A = self.mixer
         span = hi - lo
         return 0.5 * span * np.abs(A[1:]).sum(axis=1)
+
+
+def rotor_columns(rotors: "RotorModel | None", f, M) -> dict:
+    """``{"rotor_1": (N,), ..., "rotor_4": (N,)}`` thrusts (N) from f (N,), M (N, 3); ``{}``
+    without a rotor model (the CSV's trailing columns, spec "Rotor model")."""
+    if rotors is None:
+        return {}
+    fi = rotors.thrusts(f, M)
+    return {f"rotor_{i + 1}": fi[:, i].copy() for i in range(4)}
 
 
 def rotor_thrusts(f, M, Ainv):

@@ -2,19 +2,17 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
+from .result_base import PlanResultBase
 from .trajectory import FlatTrajectory
 
 __all__ = ["PlanResult"]
 
 
 @dataclass(frozen=True, eq=False)
-class PlanResult:
+class PlanResult(PlanResultBase):
     """A planned trajectory that passed the dense constraint check.
 
     Attributes
@@ -51,6 +49,8 @@ class PlanResult:
     waypoint_times: tuple = field(default_factory=tuple)
     options: Any = None
 
+    METHOD = "flat_spline"
+
     def sample(self, t) -> dict:
         """Exact flatness-map evaluation at times ``t`` (s).
 
@@ -58,62 +58,8 @@ class PlanResult:
         """
         return self.trajectory.sample(t, self.mission.vehicle)
 
-    def sample_times(self, dt: float | None = None) -> np.ndarray:
-        """Uniform grid ``0..duration`` with step <= ``dt`` (default ``options.sample_dt``)."""
-        if dt is None:
-            dt = self.options.sample_dt if self.options is not None else 0.01
-        if not (dt > 0 and math.isfinite(dt)):
-            from dynamics.errors import InvalidInputError
-            raise InvalidInputError(f"dt must be a positive number of seconds, got {dt!r}")
-        n = max(int(math.ceil(self.duration / dt - 1e-9)), 1)
-        return np.linspace(0.0, self.duration, n + 1)
+    def _default_dt(self) -> float:
+        return self.options.sample_dt if self.options is not None else 0.01
 
-    def samples(self, dt: float | None = None) -> dict:
-        """:meth:`sample` on the uniform grid ``t = 0..duration`` (step <= ``dt``)."""
-        return self.sample(self.sample_times(dt))
-
-    def sidecar(self) -> dict:
-        """The sidecar JSON dict of ``shared/spec/interfaces.md``, extended.
-
-        Extra keys: ``objective`` (mode, duration, smoothness_order), ``waypoints``
-        (position, time), ``trajectory`` (:meth:`FlatTrajectory.to_dict`), ``name``,
-        ``obstacles`` (center, radius), ``enforced_limits`` (every limit the planner
-        enforced, with its default safety limits) and ``solver.method``.
-        """
-        m = self.mission
-        obj = m.objective
-        return {
-            "name": m.name,
-            "vehicle": m.vehicle.to_dict(),
-            "limits": m.limits.to_dict(),
-            "duration": float(self.duration),
-            "solver": {"status": self.status, "success": bool(self.success),
-                       "iterations": int(self.stats.get("iterations", 0)),
-                       "solve_time_s": float(self.stats.get("solve_time_s", 0.0)),
-                       "objective": float(self.stats.get("objective", math.nan)),
-                       "method": "flat_spline"},
-            "objective": {"mode": obj.mode,
-                          "duration": None if obj.duration is None else float(obj.duration),
-                          "smoothness_order": int(obj.smoothness_order)},
-            "waypoints": [{"position": [float(v) for v in np.asarray(w.position).reshape(3)],
-                           "time": float(t)}
-                          for w, t in zip(m.waypoints, self.waypoint_times, strict=True)],
-            "obstacles": [{"center": [float(v) for v in np.asarray(o.center).reshape(3)],
-                           "radius": float(o.radius)} for o in m.obstacles],
-            "enforced_limits": self.enforced_limits(),
-            "trajectory": self.trajectory.to_dict(),
-        }
-
-    def enforced_limits(self) -> dict:
-        """Every limit the planner enforced (SI; angles in degrees), defaults included.
-
-        ``thrust_lower``/``thrust_upper`` are the bounds after ``control_reserve``;
-        ``tension_min`` is the mission's value or the default fraction of ``m_L g``;
-        ``max_tilt_deg``/``max_cable_angle_deg`` the mission's or the default safety limits;
-        ``rotor_lower``/``rotor_upper`` the reserved rotor range (planner.limits.enforced).
-        """
-        from .constraints import resolve_limits
-        from .limits import enforced
-        from .options import PlanOptions
-
-        return enforced(resolve_limits(self.mission, self.options or PlanOptions()))
+    def _sidecar_method(self) -> dict:
+        return {"trajectory": self.trajectory.to_dict()}

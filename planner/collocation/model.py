@@ -21,7 +21,6 @@ import math
 import casadi as ca
 import numpy as np
 
-from dynamics.geometry import segment_distance_sq_ca
 from dynamics.models import _row_major, _taut_quad, taut_dynamics, taut_tension
 from dynamics.so3 import vee
 from dynamics.state import IDX_OMEGA_BODY, IDX_R, T_OMEGA, T_Q, T_VL, T_XL
@@ -168,24 +167,23 @@ def collocation_dynamics() -> ca.Function:
     return ca.Function("collocation_dynamics", [y, v, p], [ydot], ["y", "v", "p"], ["ydot"])
 
 
-@functools.lru_cache(maxsize=None)
-def _path_function(n_obstacles: int) -> ca.Function:
-    """Path-constraint quantities at one point: ``(y, p, centers[3 x K]) -> g``.
+@functools.lru_cache(maxsize=32)
+def _path_function(rows: tuple) -> ca.Function:
+    """Path-constraint rows at one point: ``(y, p, lp) -> g``, the limits table's NLP rows.
 
-    ``g = [T (eq. 6), |Omega|^2, R_33, -q_z, |v_L|^2, dist^2(c_k, cable segment) for k]``,
-    the cable segment running from ``x_Q = x_L - l q`` to ``x_L``.
+    The quantities of :mod:`planner.limits` come from the collocation state: ``f`` and ``M``
+    are states, ``T`` is eq. 6, ``R = R(quat)``, ``x_Q = x_L - l q`` (eq. 1); ``lp`` holds the
+    rows' parameters (:func:`planner.limits.row_parameters`).
     """
+    from planner.limits import n_parameters, nlp_rows
+
     y = ca.SX.sym("y", NX)
     p = ca.SX.sym("p", 10)
-    C = ca.SX.sym("c", 3, max(n_obstacles, 1))
+    lp = ca.SX.sym("lp", max(n_parameters(rows), 1))
     x24 = _taut_state(y)
-    T = taut_tension()(x24, _taut_input(y), p)                          # eq. 6
-    Om, vL = y[I_OM], y[I_VL]
-    R33 = x24[IDX_R.stop - 1]                                           # R(quat)_33
-    g = [T, ca.dot(Om, Om), R33, -y[I_Q][2], ca.dot(vL, vL)]
     xQ, _ = _taut_quad(x24, p)                                          # x_Q = x_L - l q
-    cable = p[2] * y[I_Q]                                               # x_Q -> x_L
-    for k in range(n_obstacles):
-        g.append(segment_distance_sq_ca(C[:, k], xQ, cable))           # C^1 in y
-    return ca.Function(f"collocation_path_{n_obstacles}", [y, p, C], [ca.vertcat(*g)],
-                       ["y", "p", "c"], ["g"])
+    Q = {"f": y[I_F], "M": y[I_M], "tension": taut_tension()(x24, _taut_input(y), p),  # eq. 6
+         "R": x24[IDX_R], "q": y[I_Q], "Omega": y[I_OM], "vL": y[I_VL], "xL": y[I_XL],
+         "xQ": xQ}
+    g = ca.vertcat(*nlp_rows(Q, lp, p, rows))
+    return ca.Function("collocation_path", [y, p, lp], [g], ["y", "p", "lp"], ["g"])

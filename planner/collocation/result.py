@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 
-from dynamics.errors import InvalidInputError
 from dynamics.models import params_vector
+from dynamics.rotors import rotor_columns
+from planner.result_base import PlanResultBase
 
 from .model import I_F, I_M, I_OM, I_VL, I_W, I_XL, _outputs_np
 from .tables import _gauss_tables, _lagrange_basis
@@ -18,7 +18,7 @@ __all__ = ["CollocationResult"]
 
 
 @dataclass(frozen=True, eq=False)
-class CollocationResult:
+class CollocationResult(PlanResultBase):
     """A solved full-state collocation plan (same public surface as ``PlanResult``).
 
     Attributes
@@ -62,6 +62,9 @@ class CollocationResult:
     sample_dt: float = 0.01
     limits_dict: dict = field(default_factory=dict)
     waypoint_times: tuple = field(default_factory=tuple)
+    plan_options: Any = None      # PlanOptions whose limit defaults the plan enforced
+
+    METHOD = "collocation"
 
     # ------------------------------------------------------------ evaluation ------------
     def state(self, t) -> np.ndarray:
@@ -92,49 +95,21 @@ class CollocationResult:
         return {"t": t, "xL": y[:, I_XL], "vL": y[:, I_VL], "aL": out["aL"],
                 "xQ": out["xQ"], "vQ": out["vQ"],
                 "q": out["q"], "omega": y[:, I_W], "R": R, "Omega": y[:, I_OM],
-                "f": y[:, I_F], "M": y[:, I_M], "tension": out["tension"], "psi": psi}
+                "f": y[:, I_F], "M": y[:, I_M], "tension": out["tension"], "psi": psi,
+                **rotor_columns(self.mission.vehicle.rotors, y[:, I_F], y[:, I_M])}
 
-    def samples(self, dt: Optional[float] = None) -> dict:
-        """:meth:`sample` on the uniform grid ``t = 0..duration`` (step <= ``dt``)."""
-        return self.sample(self.sample_times(dt))
+    def _default_dt(self) -> float:
+        return self.sample_dt
 
-    def sample_times(self, dt: Optional[float] = None) -> np.ndarray:
-        """Uniform grid ``0..duration`` with step <= ``dt`` (default ``sample_dt``)."""
-        dt = self.sample_dt if dt is None else dt
-        if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not (
-                math.isfinite(dt) and dt > 0):
-            raise InvalidInputError(f"dt must be a positive number of seconds, got {dt!r}")
-        n = max(int(math.ceil(self.duration / dt - 1e-9)), 1)
-        return np.linspace(0.0, self.duration, n + 1)
+    def _plan_options(self):
+        return self.plan_options
 
-    def sidecar(self) -> dict:
-        """Sidecar JSON dict (spec ``interfaces.md``) with ``"method": "collocation"``."""
+    def _sidecar_method(self) -> dict:
         st = self.stats
-        m = self.mission
-        obj = m.objective
-        return {"name": m.name,
-                "vehicle": m.vehicle.to_dict(),
-                "limits": dict(self.limits_dict),
-                "duration": float(self.duration),
-                "solver": {"status": self.status, "success": bool(self.success),
-                           "iterations": int(st.get("iterations", 0)),
-                           "solve_time_s": float(st.get("solve_time_s", 0.0)),
-                           "setup_time_s": float(st.get("setup_time_s", 0.0)),
-                           "objective": float(st.get("objective", float("nan"))),
-                           "method": "collocation"},
-                "method": "collocation",
-                "objective": {"mode": obj.mode,
-                              "duration": None if obj.duration is None else float(obj.duration)},
-                "waypoints": [{"position": [float(v) for v in np.asarray(w.position).reshape(3)],
-                               "time": float(t)}
-                              for w, t in zip(m.waypoints, self.waypoint_times, strict=True)],
+        return {"method": "collocation",
+                "solver_setup_time_s": float(st.get("setup_time_s", 0.0)),
                 "collocation": {"degree": self.degree, "scheme": "legendre",
                                 "intervals": int(self.values.shape[0]),
                                 "mesh_t": [float(v) for v in self.mesh_t]}}
 
-    def to_csv(self, path, dt: Optional[float] = None):
-        """Write ``path`` (CSV) and its sidecar JSON (``planner.csvio.write_trajectory_files``)."""
-        from planner.csvio import write_trajectory_files
-
-        return write_trajectory_files(path, self.samples(dt), self.sidecar())
 

@@ -193,15 +193,16 @@ def _record_level(stats: dict, out: dict, level: int, n: int, degree: int) -> No
     stats["max_omega_dot_q"] = float(np.max(np.abs(np.einsum("ij,ij->j", Ym[I_W], Ym[I_Q]))))
 
 
-def _level_result(mission, opts: CollocationOptions, out: dict,
-                  stats: dict) -> CollocationResult:
+def _level_result(mission, opts: CollocationOptions, out: dict, stats: dict,
+                  plan_options=None) -> CollocationResult:
     """The (not yet accepted, ``success=False``) result of one level."""
     return CollocationResult(success=False, status=out["status"], message="", stats=stats,
                              duration=float(out["mesh_t"][-1]), mission=mission,
                              mesh_t=out["mesh_t"], values=out["values"], degree=opts.degree,
                              sample_dt=opts.sample_dt, limits_dict=mission.limits.to_dict(),
                              waypoint_times=tuple(float(v) for v in np.concatenate(
-                                 [[0.0], np.cumsum(out["Tseg"])])))
+                                 [[0.0], np.cumsum(out["Tseg"])])),
+                             plan_options=plan_options)
 
 
 def _dense_check(res: CollocationResult, lim, opts: CollocationOptions, stats: dict) -> dict:
@@ -279,7 +280,7 @@ def plan_collocation(mission, options: Optional[CollocationOptions] = None, *,
     for level in range(opts.max_refinements + 1):
         out = _solve_level(ctx, n, Tg, guess, progress, time.perf_counter() - t_start)
         _record_level(stats, out, level, n, opts.degree)
-        res = _level_result(mission, opts, out, stats)
+        res = _level_result(mission, opts, out, stats, popts)
         worst = _dense_check(res, lim, opts, stats)
         if not out["success"]:
             stats["total_time_s"] = time.perf_counter() - t_start

@@ -191,35 +191,27 @@ def _evaluation_points(mesh: _Mesh, v: _Variables) -> tuple:
     return ca.horzcat(*pts), N + 1 + N * d + N * tau_mid.size
 
 
-def _path_limits(lim, b: float) -> list:
-    """``(row of the path function, lower, upper, scale)`` of every enforced path constraint.
+class _RowOptions:
+    """The backoffs the limits table reads (collocation uses one for every row)."""
 
-    The bounds are tightened by the relative ``backoff`` ``b``.
-    """
-    rows = [(0, lim.tension_min + b * lim.tension_scale, math.inf, lim.tension_scale)]
-    if math.isfinite(lim.max_body_rate):
-        rows.append((1, -math.inf, (lim.max_body_rate * (1 - b)) ** 2, lim.max_body_rate ** 2))
-    if lim.tilt_deg is not None:
-        rows.append((2, lim.cos_tilt + b, math.inf, 1.0))
-    if lim.cable_deg is not None:
-        rows.append((3, lim.cos_cable + b, math.inf, 1.0))
-    if math.isfinite(lim.max_load_speed):
-        rows.append((4, -math.inf, (lim.max_load_speed * (1 - b)) ** 2, lim.max_load_speed ** 2))
-    for k in range(lim.n_obstacles):
-        c = lim.obstacle_clearance[k] * (1 + b)
-        rows.append((5 + k, c * c, math.inf, c * c))
-    return rows
+    def __init__(self, backoff: float):
+        self.backoff = self.rate_backoff = float(backoff)
 
 
 def _path_rows(ctx: _Context, mesh: _Mesh, v: _Variables, rows: _Rows) -> None:
-    """Tension, body rate, tilt, cable angle, load speed and obstacle rows at every point."""
-    lim = ctx.lim
-    K = lim.n_obstacles
-    centers = lim.obstacle_centers.T if K else np.zeros((3, 1))
+    """The limits table's rows (planner.limits.LIMITS) at every evaluation point."""
+    from planner.limits import active_rows, row_parameters
+
+    table = active_rows(ctx.lim)
+    lo, hi, lp = row_parameters(ctx.lim, ctx.mission.vehicle, _RowOptions(ctx.opts.backoff),
+                                table)
     pts, n_pts = _evaluation_points(mesh, v)
-    G = _path_function(K).map(n_pts, "serial")(pts, ca.DM(ctx.p), ca.DM(centers))
-    for r, lo, hi, sc in _path_limits(lim, ctx.opts.backoff):
-        rows.add(G[r, :].T / sc, np.full(n_pts, lo / sc), np.full(n_pts, hi / sc))
+    lp = lp if lp.size else np.zeros(1)
+    G = _path_function(table).map(n_pts, "serial")(pts, ca.DM(ctx.p), ca.DM(lp))
+    for r in range(len(lo)):
+        if lo[r] == -math.inf and hi[r] == math.inf:
+            continue              # a limit that is not enforced (tilt, cable angle)
+        rows.add(G[r, :].T, np.full(n_pts, lo[r]), np.full(n_pts, hi[r]))
 
 
 def _yaw_rows(ctx: _Context, mesh: _Mesh, v: _Variables, rows: _Rows) -> None:
