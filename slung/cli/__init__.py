@@ -67,6 +67,7 @@ COMMANDS: tuple[Any, ...] = (
     "slung.cli.plan:ExamplesCommand",
     "slung.cli.verify",
     "slung.cli.plot",
+    "slung.cli.export",
     "slung.cli.bench",
 )
 
