@@ -5,7 +5,12 @@ rebuilds the exact
 trajectory from the sidecar's ``"trajectory"`` entry, flies it with the hybrid geometric
 controller (:func:`slung.verify.verify`) and prints the report. Exit 0 when every
 tolerance holds, 5 otherwise (or when the simulation cannot complete), 3 for invalid input.
-The module top level stays light (no casadi/matplotlib import).
+
+``--engine mujoco`` flies it in MuJoCo instead (:mod:`slung.verify.mujoco_engine`), ``--engine
+both`` in both engines, printing both reports and the largest load path difference (exit 0 only
+when both pass). When the mujoco package cannot be imported the command exits 3 (a setup
+problem: nothing was flown, so it is not a verification verdict) with a one-line reason.
+The module top level stays light (no casadi/matplotlib/mujoco import).
 """
 
 from __future__ import annotations
@@ -32,14 +37,29 @@ def _floats3(text: str):
         f"expected a distance in m or three numbers 'dx,dy,dz', got {text!r}")
 
 
+def _floats(n: int):
+    def parse(text: str):
+        parts = [p for p in text.replace(",", " ").split() if p]
+        try:
+            vals = tuple(float(p) for p in parts)
+        except ValueError:
+            vals = ()
+        if len(vals) != n:
+            raise argparse.ArgumentTypeError(f"expected {n} numbers separated by commas, "
+                                             f"got {text!r}")
+        return vals
+    return parse
+
+
 def add_parser(subparsers: Any) -> None:
     """Register ``slung verify``."""
     p = subparsers.add_parser(
         "verify", help="fly a trajectory file in closed loop and check the tracking",
-        description="Fly OUT.csv (+ OUT.json) in the hybrid simulator with the geometric "
-                    "load-position controller (Sreenath, Lee, Kumar 2013, Prop. 3; Lee et al. "
-                    "2010 while the cable is slack) and check the load position error. "
-                    "Exit 0 if within tolerances, 5 otherwise.")
+        description="Fly OUT.csv (+ OUT.json) in the hybrid simulator (or MuJoCo: --engine) "
+                    "with the geometric load-position controller (Sreenath, Lee, Kumar 2013, "
+                    "Prop. 3; Lee et al. 2010 while the cable is slack) and check the load "
+                    "position error. Exit 0 if within tolerances, 5 otherwise, 3 for invalid "
+                    "input or when MuJoCo cannot be imported.")
     p.add_argument("csv", metavar="OUT.csv", help="trajectory CSV (its sidecar OUT.json next "
                                                   "to it)")
     p.add_argument("--load-mass-error", type=float, default=0.0, metavar="FRAC",
@@ -65,8 +85,21 @@ def add_parser(subparsers: Any) -> None:
                    help="command derivatives: computed (default), nominal (paper), model")
     p.add_argument("--no-saturation", action="store_true",
                    help="do not clip the thrust to the sidecar's limits")
+    p.add_argument("--engine", choices=("builtin", "mujoco", "both"), default="builtin",
+                   help="simulator: builtin (default, slung's hybrid simulator), mujoco "
+                        "(MuJoCo: rotor or thrust + moment actuators, the cable as a one-sided "
+                        "tendon), or both (fly both, report the largest load path difference)")
+    p.add_argument("--cable-solref", type=_floats(2), default=None, metavar="TAU,ZETA",
+                   help="MuJoCo cable tendon-limit solref: time constant s, damping ratio "
+                        "(default 0.002,1; or -stiffness,-damping)")
+    p.add_argument("--cable-solimp", type=_floats(5), default=None,
+                   metavar="DMIN,DMAX,WIDTH,MID,POWER",
+                   help="MuJoCo cable tendon-limit solimp (default 0.95,0.99,0.001,0.5,2)")
+    p.add_argument("--mujoco-integrator", choices=("RK4", "Euler", "implicitfast"),
+                   default=None, help="MuJoCo integrator (default RK4)")
     p.add_argument("--plot", metavar="PREFIX",
-                   help="write PREFIX_errors.png and PREFIX_paths.png")
+                   help="write PREFIX_errors.png and PREFIX_paths.png (with --engine both: "
+                        "PREFIX_builtin_* and PREFIX_mujoco_*)")
     p.set_defaults(_verify_command=True)
 
 
@@ -84,39 +117,77 @@ def _save(fig, path: str) -> None:
             os.unlink(tmp)
 
 
-def run(args: argparse.Namespace) -> int:
-    """Execute ``slung verify``; returns the exit code (0 passed, 5 failed)."""
-    from dynamics.errors import InvalidInputError
-    from slung.verify import VerifyOptions, verify_file
+def _mujoco_options(args: argparse.Namespace):
+    from slung.verify import MujocoOptions
 
+    kw = {}
+    if args.cable_solref is not None:
+        kw["cable_solref"] = args.cable_solref
+    if args.cable_solimp is not None:
+        kw["cable_solimp"] = args.cable_solimp
+    if args.mujoco_integrator is not None:
+        kw["integrator"] = args.mujoco_integrator
+    return MujocoOptions(**kw)
+
+
+def _plots(report, prefix: str, csv: str) -> None:
+    from slung.viz import paths_figure, tracking_error_figure
+
+    tf_samples = None
+    try:
+        from slung.io.trajectory_files import read_trajectory_files
+        tf_samples = read_trajectory_files(csv).samples
+    except Exception:  # pragma: no cover - already read once by verify_file
+        tf_samples = None
+    _save(tracking_error_figure(report), prefix + "_errors.png")
+    _save(paths_figure(report, planned_xQ=None if tf_samples is None
+                       else tf_samples.get("xQ")), prefix + "_paths.png")
+    print(f"wrote {prefix}_errors.png, {prefix}_paths.png")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Execute ``slung verify``; returns the exit code (0 passed, 5 failed, 3 invalid input or
+    MuJoCo unavailable)."""
+    import sys
+
+    from dynamics.errors import InvalidInputError
+    from slung.verify import VerifyOptions, compare_file, verify_file
+
+    engine = args.engine
     opts = VerifyOptions(load_mass_error=args.load_mass_error,
                          cable_length_error=args.cable_length_error,
                          position_offset=args.position_offset,
                          attitude_offset_deg=args.attitude_offset_deg, seed=args.seed,
                          max_error=args.max_error, final_error=args.final_error,
                          settle_time=args.settle_time, dt=args.dt,
-                         saturate=not args.no_saturation, derivatives=args.derivatives)
+                         saturate=not args.no_saturation, derivatives=args.derivatives,
+                         engine="builtin" if engine == "both" else engine,
+                         mujoco=_mujoco_options(args))
     if args.plot:
         d = os.path.dirname(os.path.abspath(args.plot))
         if not os.path.isdir(d) or not os.access(d, os.W_OK):
             raise InvalidInputError(f"--plot: directory {d} does not exist or is not writable")
+    if engine != "builtin":
+        from slung.verify.mujoco_engine import load_mujoco
+        load_mujoco()           # fail fast (exit 3, one line) before reading and flying the plan
+    if engine == "both":
+        cmp = compare_file(args.csv, opts)
+        print(cmp.to_text())
+        if args.plot:
+            _plots(cmp.builtin, args.plot + "_builtin", args.csv)
+            _plots(cmp.mujoco, args.plot + "_mujoco", args.csv)
+        failed = [(name, r) for name, r in (("builtin", cmp.builtin), ("mujoco", cmp.mujoco))
+                  if not r.success]
+        if failed:
+            print("slung: error: verification failed: " + "; ".join(
+                f"{name}: {r.message}" for name, r in failed), file=sys.stderr)
+            return 5
+        return 0
     report = verify_file(args.csv, opts)
     print(report.to_text())
     if args.plot:
-        from slung.viz import paths_figure, tracking_error_figure
-
-        tf_samples = None
-        try:
-            from slung.io.trajectory_files import read_trajectory_files
-            tf_samples = read_trajectory_files(args.csv).samples
-        except Exception:  # pragma: no cover - already read once by verify_file
-            tf_samples = None
-        _save(tracking_error_figure(report), args.plot + "_errors.png")
-        _save(paths_figure(report, planned_xQ=None if tf_samples is None
-                           else tf_samples.get("xQ")), args.plot + "_paths.png")
-        print(f"wrote {args.plot}_errors.png, {args.plot}_paths.png")
+        _plots(report, args.plot, args.csv)
     if not report.success:
-        import sys
         print(f"slung: error: verification failed: {report.message}", file=sys.stderr)
         return 5
     return 0

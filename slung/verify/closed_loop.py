@@ -129,7 +129,7 @@ class _Extended:
 
 def verify(reference, params: VehicleParams, options: VerifyOptions | None = None, *,
            limits=None, planned_samples: Mapping | None = None,
-           controller_gains: Mapping | None = None) -> VerificationReport:
+           controller_gains: Mapping | None = None, rotors=None) -> VerificationReport:
     """Fly ``reference`` in closed loop and check the tracking against tolerances.
 
     Parameters
@@ -139,6 +139,7 @@ def verify(reference, params: VehicleParams, options: VerifyOptions | None = Non
     params : VehicleParams
         Nominal vehicle (the controller's model and the planned vehicle).
     options : VerifyOptions, optional
+        ``options.engine`` chooses the simulator: ``"builtin"`` (default) or ``"mujoco"``.
     limits : Limits or mapping, optional
         ``thrust_min``/``thrust_max`` (N) for the saturation (``options.saturate``) and the
         saturation time.
@@ -147,6 +148,9 @@ def verify(reference, params: VehicleParams, options: VerifyOptions | None = Non
         default (they agree for a planner's exact CSV).
     controller_gains : mapping, optional
         Keyword arguments for :class:`~controllers.hybrid.HybridController` (gain objects).
+    rotors : RotorModel, optional
+        MuJoCo engine: fly four rotor actuators through the inverse mixer (clipped to the rotor
+        range, clipped time counted as saturated) instead of thrust + moment actuators.
 
     Returns
     -------
@@ -155,11 +159,22 @@ def verify(reference, params: VehicleParams, options: VerifyOptions | None = Non
     Raises
     ------
     InvalidInputError
-        Bad reference, parameters or options.
+        Bad reference, parameters or options; :class:`~slung.verify.mujoco_engine.
+        EngineUnavailableError` when ``engine="mujoco"`` and mujoco cannot be imported.
     """
+    flight = _prepare(reference, params, options, limits, controller_gains)
+    return _fly(flight, options or VerifyOptions(), planned_samples, rotors)
+
+
+class _Flight:
+    """What both engines share: controller, plant, initial state, horizon, limits."""
+
+    def __init__(self, **kw):
+        self.__dict__.update(kw)
+
+
+def _prepare(reference, params, options, limits, controller_gains) -> _Flight:
     from controllers.hybrid import HybridController
-    from dynamics.flatness import FlatnessMap
-    from dynamics.simulate import simulate
 
     options = options or VerifyOptions()
     if not isinstance(options, VerifyOptions):
@@ -182,14 +197,39 @@ def verify(reference, params: VehicleParams, options: VerifyOptions | None = Non
                            cable_length=params.cable_length * (1.0 + options.cable_length_error))
     x0 = initial_state(reference, params, position_offset=options.position_offset,
                        attitude_offset_deg=options.attitude_offset_deg, seed=options.seed)
-    sim = simulate(plant, x0, "taut", ctrl, t_final, dt=options.dt)
+    return _Flight(params=params, ref=ref, lim=lim, t_final=t_final, ctrl=ctrl, plant=plant,
+                   x0=x0)
+
+
+def _fly(fl: _Flight, options: VerifyOptions, planned_samples, rotors) -> VerificationReport:
+    """Simulate with ``options.engine`` and report (one code path for the metrics)."""
+    clipped = None
+    if options.engine == "mujoco":
+        from dynamics.state import full_from_taut
+
+        from .mujoco_engine import simulate_mujoco
+        sim, clipped = simulate_mujoco(
+            fl.plant, full_from_taut(fl.x0, fl.plant.cable_length), fl.ctrl, fl.t_final,
+            dt=options.dt, options=options.mujoco, rotors=rotors, thrust_range=fl.lim,
+            saturate=options.saturate)
+    else:
+        from dynamics.simulate import simulate
+        sim = simulate(fl.plant, fl.x0, "taut", fl.ctrl, fl.t_final, dt=options.dt)
+    return _report(fl, options, sim, planned_samples, clipped)
+
+
+def _report(fl: _Flight, options: VerifyOptions, sim, planned_samples,
+            clipped=None) -> VerificationReport:
+    from dynamics.flatness import FlatnessMap
+
+    lim, t_final, ctrl = fl.lim, fl.t_final, fl.ctrl
     t = np.asarray(sim.t)
     if planned_samples is not None:
         tp = np.asarray(planned_samples["t"], dtype=float)
         xp = np.asarray(planned_samples["xL"], dtype=float)
         xd = np.column_stack([np.interp(np.minimum(t, tp[-1]), tp, xp[:, k]) for k in range(3)])
     else:
-        xd = FlatnessMap(params).at(ref, t)["xL"]
+        xd = FlatnessMap(fl.params).at(fl.ref, t)["xL"]
     err = np.linalg.norm(sim.x_L - xd, axis=1)
     taut = sim.taut.astype(float)
     mon = ctrl.monitor(t, sim.full, taut)
@@ -201,6 +241,8 @@ def verify(reference, params: VehicleParams, options: VerifyOptions | None = Non
     sat_mask = np.zeros(t.size, bool)
     if lim is not None:
         sat_mask = (f_cmd < lim[0]) | (f_cmd > lim[1])
+    if clipped is not None:           # rotor commands clipped to the rotor range (MuJoCo)
+        sat_mask |= np.asarray(clipped, bool)
     settled = t >= options.settle_time - 1e-12
     e_fin = np.where(finite, err, np.inf)
 
@@ -228,7 +270,9 @@ def verify(reference, params: VehicleParams, options: VerifyOptions | None = Non
     wall = float(sim.stats.get("wall_time", float("nan")))
     stats = {"wall_time": wall, "steps": sim.stats.get("steps"), "events": len(sim.events),
              "real_time_factor": t_final / wall if wall > 0 else float("inf"),
-             "sim_path": sim.stats.get("path")}
+             "sim_path": sim.stats.get("path"), "engine": options.engine}
+    if "engine" in sim.stats:
+        stats["engine_model"] = sim.stats["engine"]
     if not sim.success:
         status, msg = "simulation_failed", f"simulation did not complete: {sim.message}"
     elif metrics["load_error_max_settled"] > options.max_error:
@@ -260,19 +304,9 @@ def _trajectory_from_sidecar(sidecar: Mapping, path: str):
     return FlatTrajectory.from_dict(entry)
 
 
-def verify_file(csv_path, options: VerifyOptions | None = None) -> VerificationReport:
-    """Verify a trajectory file ``OUT.csv`` (+ ``OUT.json`` sidecar).
-
-    The trajectory is rebuilt exactly from the sidecar's ``"trajectory"`` entry; without one
-    (a CSV of another tool, or ``slung plan --method collocation``) it is a C^6
-    least-squares fit of the CSV rows (:meth:`FlatTrajectory.fit_samples`, misfit at most
-    :data:`FIT_TOLERANCE`, printed on stderr). The vehicle and limits come from the sidecar.
-
-    Raises
-    ------
-    TrajectoryFileError
-        Missing or malformed files, or a CSV that no C^6 spline fits.
-    """
+def read_plan_file(csv_path) -> dict:
+    """The inputs of :func:`verify` for a trajectory file: ``reference``, ``params``,
+    ``limits``, ``planned_samples`` and the ``sidecar`` (see :func:`verify_file`)."""
     from slung.io.trajectory_files import read_trajectory_files
 
     tf = read_trajectory_files(csv_path)
@@ -280,11 +314,44 @@ def verify_file(csv_path, options: VerifyOptions | None = None) -> VerificationR
         traj = _trajectory_from_samples(tf.samples, str(csv_path))
     else:
         traj = _trajectory_from_sidecar(tf.sidecar, str(csv_path))
-    return verify(traj, tf.vehicle, options, limits=tf.sidecar.get("limits"),
-                  planned_samples=tf.samples)
+    return {"reference": traj, "params": tf.vehicle, "limits": tf.sidecar.get("limits"),
+            "planned_samples": tf.samples, "sidecar": tf.sidecar}
+
+
+def sidecar_rotors(sidecar: Mapping):
+    """The sidecar's rotor model (``vehicle.arm_length``, ``rotor_layout``,
+    ``torque_coefficient``; ``limits.rotor_thrust_min/max``), or None without one."""
+    from .mujoco_model import rotor_model_from
+
+    return rotor_model_from(sidecar.get("vehicle"), sidecar.get("limits"))
+
+
+def verify_file(csv_path, options: VerifyOptions | None = None) -> VerificationReport:
+    """Verify a trajectory file ``OUT.csv`` (+ ``OUT.json`` sidecar).
+
+    The trajectory is rebuilt exactly from the sidecar's ``"trajectory"`` entry; without one
+    (a CSV of another tool, or ``slung plan --method collocation``) it is a C^6
+    least-squares fit of the CSV rows (:meth:`FlatTrajectory.fit_samples`, misfit at most
+    :data:`FIT_TOLERANCE`, printed on stderr). The vehicle and limits come from the sidecar;
+    with ``options.engine = "mujoco"`` so does the rotor model, when the sidecar has one.
+
+    Raises
+    ------
+    TrajectoryFileError
+        Missing or malformed files, or a CSV that no C^6 spline fits.
+    """
+    f = read_plan_file(csv_path)
+    mujoco = options is not None and getattr(options, "engine", None) == "mujoco"
+    return verify(f["reference"], f["params"], options, limits=f["limits"],
+                  planned_samples=f["planned_samples"],
+                  rotors=sidecar_rotors(f["sidecar"]) if mujoco else None)
 
 
 def verify_result(plan_result, options: VerifyOptions | None = None) -> VerificationReport:
     """Verify a :class:`planner.result.PlanResult` (its trajectory, vehicle and limits)."""
+    from .mujoco_model import rotor_model_from
+
     mission = plan_result.mission
-    return verify(plan_result.trajectory, mission.vehicle, options, limits=mission.limits)
+    mujoco = options is not None and getattr(options, "engine", None) == "mujoco"
+    return verify(plan_result.trajectory, mission.vehicle, options, limits=mission.limits,
+                  rotors=rotor_model_from(mission.vehicle, mission.limits) if mujoco else None)

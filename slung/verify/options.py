@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -11,27 +11,98 @@ import numpy as np
 from controllers.gains import DERIVATIVE_MODES
 from dynamics.errors import InvalidInputError
 
-__all__ = ["VerifyOptions"]
+__all__ = ["VerifyOptions", "MujocoOptions", "ENGINES", "MUJOCO_INTEGRATORS"]
+
+#: Allowed values of :attr:`VerifyOptions.engine`.
+ENGINES = ("builtin", "mujoco")
+#: Allowed values of :attr:`MujocoOptions.integrator`.
+MUJOCO_INTEGRATORS = ("RK4", "Euler", "implicitfast")
 
 
 def _num(name: str, value: Any, *, lo: float | None = None, hi: float | None = None,
-         lo_open: bool = False, allow_none: bool = False) -> float | None:
+         lo_open: bool = False, allow_none: bool = False,
+         owner: str = "VerifyOptions") -> float | None:
     if value is None and allow_none:
         return None
     rng = (f"{'(' if lo_open else '['}{'-inf' if lo is None else f'{lo:g}'}, "
            f"{'inf' if hi is None else f'{hi:g}'})")
     if isinstance(value, bool):
-        raise InvalidInputError(f"VerifyOptions.{name} must be a number in {rng}, got {value!r}")
+        raise InvalidInputError(f"{owner}.{name} must be a number in {rng}, got {value!r}")
     try:
         v = float(value)
     except (TypeError, ValueError):
         raise InvalidInputError(
-            f"VerifyOptions.{name} must be a number in {rng}, got {value!r}") from None
+            f"{owner}.{name} must be a number in {rng}, got {value!r}") from None
     bad = (not math.isfinite(v) or (lo is not None and (v <= lo if lo_open else v < lo))
            or (hi is not None and v >= hi))
     if bad:
-        raise InvalidInputError(f"VerifyOptions.{name} must be in {rng}, got {value!r}")
+        raise InvalidInputError(f"{owner}.{name} must be in {rng}, got {value!r}")
     return v
+
+
+def _vector(owner: str, name: str, value: Any, n: int) -> tuple:
+    try:
+        arr = np.array(value, dtype=float).reshape(n)
+    except (TypeError, ValueError):
+        raise InvalidInputError(f"{owner}.{name} must be {n} numbers, got {value!r}") from None
+    if not np.all(np.isfinite(arr)):
+        raise InvalidInputError(f"{owner}.{name} must be finite, got {value!r}")
+    return tuple(float(v) for v in arr)
+
+
+@dataclass(frozen=True)
+class MujocoOptions:
+    """Settings of the MuJoCo model (``engine="mujoco"``; see :mod:`slung.verify.mujoco_model`).
+
+    Parameters
+    ----------
+    cable_solref : 2 numbers
+        ``solreflimit`` of the cable tendon: ``(timeconst s, dampratio)`` (both > 0;
+        MuJoCo clamps ``timeconst`` to at least 2 time steps) or ``(-stiffness, -damping)``
+        (both < 0, MuJoCo's direct form). Default ``(0.002, 1.0)``: the stiffest critically
+        damped cable at 1 ms, ``K ~ m_eff / tau^2 = 1.85e4 N/m`` for the reference vehicle
+        (:func:`~slung.verify.mujoco_model.cable_effective_stiffness`; the residual against
+        the inextensible builtin cable scales with ``tau^2``, see :mod:`slung.verify.compare`).
+    cable_solimp : 5 numbers
+        ``solimplimit``: ``(dmin, dmax, width m, midpoint, power)`` with
+        ``0 < dmin <= dmax < 1``, ``width > 0``. Default ``(0.95, 0.99, 0.001, 0.5, 2)``.
+    integrator : {"RK4", "Euler", "implicitfast"}
+        MuJoCo's integrator (default RK4, like the builtin engine).
+    load_radius : float
+        Radius of the load sphere, m (> 0; default 0.02; only its inertia, which nothing
+        excites, depends on it).
+    taut_tolerance : float
+        The controller's taut flag is set while the tendon is longer than
+        ``l - taut_tolerance``, m (>= 0; default 1e-6).
+    """
+
+    cable_solref: Any = (0.002, 1.0)
+    cable_solimp: Any = (0.95, 0.99, 0.001, 0.5, 2.0)
+    integrator: str = "RK4"
+    load_radius: float = 0.02
+    taut_tolerance: float = 1e-6
+
+    def __post_init__(self):
+        set_ = object.__setattr__
+        ref = _vector("MujocoOptions", "cable_solref", self.cable_solref, 2)
+        if not (all(v > 0 for v in ref) or all(v < 0 for v in ref)):
+            raise InvalidInputError("MujocoOptions.cable_solref must be (timeconst, dampratio) "
+                                    "> 0 or (-stiffness, -damping) < 0, got "
+                                    f"{self.cable_solref!r}")
+        set_(self, "cable_solref", ref)
+        imp = _vector("MujocoOptions", "cable_solimp", self.cable_solimp, 5)
+        if not (0 < imp[0] <= imp[1] < 1 and imp[2] > 0 and 0 < imp[3] < 1 and imp[4] >= 1):
+            raise InvalidInputError("MujocoOptions.cable_solimp must be (dmin, dmax, width, "
+                                    "midpoint, power) with 0 < dmin <= dmax < 1, width > 0, "
+                                    f"0 < midpoint < 1, power >= 1; got {self.cable_solimp!r}")
+        set_(self, "cable_solimp", imp)
+        if self.integrator not in MUJOCO_INTEGRATORS:
+            raise InvalidInputError(f"MujocoOptions.integrator must be one of "
+                                    f"{', '.join(MUJOCO_INTEGRATORS)}, got {self.integrator!r}")
+        set_(self, "load_radius", _num("load_radius", self.load_radius, lo=0.0, lo_open=True,
+                                       owner="MujocoOptions"))
+        set_(self, "taut_tolerance", _num("taut_tolerance", self.taut_tolerance, lo=0.0,
+                                          owner="MujocoOptions"))
 
 
 @dataclass(frozen=True)
@@ -67,6 +138,11 @@ class VerifyOptions:
         Command-derivative choice of the controller (see :class:`ControllerOptions`).
     extra_time : float
         Keep flying after the reference's end (holding its final value), s (>= 0).
+    engine : {"builtin", "mujoco"}
+        The simulator: slung's hybrid simulator (:func:`dynamics.simulate.simulate`, default)
+        or MuJoCo (:mod:`slung.verify.mujoco_engine`; needs the ``mujoco`` package).
+    mujoco : MujocoOptions
+        The MuJoCo model's settings (used with ``engine="mujoco"``).
     """
 
     load_mass_error: float = 0.0
@@ -81,6 +157,8 @@ class VerifyOptions:
     saturate: bool = True
     derivatives: str = "computed"
     extra_time: float = 0.0
+    engine: str = "builtin"
+    mujoco: MujocoOptions = field(default_factory=MujocoOptions)
 
     def __post_init__(self):
         set_ = object.__setattr__
@@ -118,6 +196,14 @@ class VerifyOptions:
             raise InvalidInputError(f"VerifyOptions.derivatives must be one of "
                                     f"{', '.join(DERIVATIVE_MODES)}, got {self.derivatives!r}")
         set_(self, "extra_time", _num("extra_time", self.extra_time, lo=0.0))
+        if self.engine not in ENGINES:
+            raise InvalidInputError(f"VerifyOptions.engine must be one of {', '.join(ENGINES)}, "
+                                    f"got {self.engine!r}")
+        if isinstance(self.mujoco, dict):
+            set_(self, "mujoco", MujocoOptions(**self.mujoco))
+        elif not isinstance(self.mujoco, MujocoOptions):
+            raise InvalidInputError(f"VerifyOptions.mujoco must be a MujocoOptions, got "
+                                    f"{type(self.mujoco).__name__}")
 
     def replace(self, **changes) -> "VerifyOptions":
         """A validated copy with some fields changed."""

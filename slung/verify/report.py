@@ -13,6 +13,9 @@ __all__ = ["VerificationReport", "VERIFY_STATUSES"]
 VERIFY_STATUSES = ("passed", "failed", "simulation_failed")
 
 
+_BUILTIN = "builtin hybrid simulator (RK4, inextensible cable, located mode switches)"
+
+
 def _fmt_offset(po) -> str:
     if isinstance(po, tuple):
         return "(" + ", ".join(f"{v:g}" for v in po) + ") m"
@@ -33,12 +36,15 @@ class VerificationReport:
         One-line summary (names the violated tolerance).
     stats : dict
         ``wall_time`` (s), ``steps``, ``events``, ``real_time_factor`` (simulated s per wall
-        s), ``sim_path``.
+        s), ``sim_path``, ``engine`` (``"builtin"`` or ``"mujoco"``) and, for MuJoCo,
+        ``engine_model`` (one line: version, integrator, cable and actuator model).
     metrics : dict
         ``load_error_rms``, ``load_error_max``, ``load_error_max_settled``,
         ``load_error_final`` (m); ``Psi_R_max``, ``Psi_R_final``, ``Psi_q_max``,
         ``Psi_q_final`` (against the controller's commands, taut samples for ``Psi_q``);
-        ``min_tension``, ``peak_thrust`` (N); ``slack_time``, ``saturation_time`` (s);
+        ``min_tension``, ``peak_thrust`` (N); ``slack_time``, ``saturation_time`` (s: the
+        unsaturated thrust command outside the thrust limits or, with MuJoCo rotors, a rotor
+        command clipped to the rotor range);
         ``events`` (mode switches).
     simulation : SimulationResult
     t : ndarray (N,)
@@ -100,6 +106,7 @@ class VerificationReport:
             f"{m['saturation_time']:.3f} s",
             f"  simulation     {self.simulation.message}; {self.stats['wall_time']:.2f} s wall "
             f"({self.stats['real_time_factor']:.0f}x real time)",
+            f"  engine         {self.stats.get('engine_model') or _BUILTIN}",
         ]
         return "\n".join(lines)
 
