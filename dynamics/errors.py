@@ -5,7 +5,9 @@ The hierarchy is small on purpose:
 - :class:`SlungError` -- base of everything slung raises on purpose.
 - :class:`InvalidInputError` (also a ``ValueError``) -- the user gave something
   malformed or physically impossible: a bad parameter, mission file or CSV.
-  :class:`MissionError` and :class:`TrajectoryFileError` refine it.
+  :class:`MissionError` and :class:`TrajectoryFileError` refine it;
+  :class:`MissingDependencyError` is an optional package (rotorpy, drake, mcap...) that
+  is not installed (:func:`import_optional`).
 - :class:`InfeasibleError` (also a ``RuntimeError``) -- the input is well formed
   but no trajectory can satisfy it (detected before or after solving).
 - :class:`SolverError` (also a ``RuntimeError``) -- the NLP solver failed; it
@@ -32,6 +34,26 @@ class MissionError(InvalidInputError):
 
 class TrajectoryFileError(InvalidInputError):
     """A trajectory CSV or its sidecar JSON is missing, malformed or inconsistent."""
+
+
+class MissingDependencyError(InvalidInputError):
+    """An optional third-party package needed for the requested feature is not installed."""
+
+
+def import_optional(module: str, package: str, purpose: str):
+    """Import the optional ``module`` or raise a one-line :class:`MissingDependencyError`.
+
+    ``package`` is the pip name (``"foxglove-sdk"``), ``purpose`` what it is needed for.
+    """
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        raise MissingDependencyError(
+            f"{purpose} needs the optional package '{package}' (module {module!r} could not be "
+            f"imported: {exc}); install it with: pip install {package} "
+            f"(or pip install 'slung[interop]')") from None
 
 
 class InfeasibleError(SlungError, RuntimeError):

@@ -44,6 +44,10 @@ OUTPUT_NAMES = ("xL", "vL", "aL", "xQ", "vQ", "aQ", "q", "dq", "ddq", "omega", "
 N_XL_DERIVS = 7
 #: Number of yaw derivatives the map consumes (0..2).
 N_PSI_DERIVS = 3
+#: Number of quadrotor-position (and cable) derivatives of :func:`quadrotor_jet_function` (0..4).
+N_XQ_DERIVS = 5
+#: Names of the outputs of :func:`quadrotor_jet_function`, in order.
+JET_OUTPUT_NAMES = ("xQ_d", "q_d")
 
 
 def _vee(S):
@@ -61,6 +65,47 @@ def rotation_from_thrust_axis(b3, psi):
     b2 = c / ca.norm_2(c)
     b1 = ca.cross(b2, b3)
     return ca.horzcat(b1, b2, b3)
+
+
+def _symbols():
+    """``(X, P, p, D)``: the flat-output jet symbols, the parameters and the jet operator."""
+    X = ca.SX.sym("xL_d", 3, N_XL_DERIVS)
+    P = ca.SX.sym("psi_d", 1, N_PSI_DERIVS)
+    p = ca.SX.sym("p", N_PARAMS)
+    # jet: y = (x_L..x_L^(5), psi, psi'), ydot = (x_L'..x_L^(6), psi', psi'')
+    y = ca.vertcat(ca.vec(X[:, 0:6]), P[0], P[1])
+    ydot = ca.vertcat(ca.vec(X[:, 1:7]), P[1], P[2])
+
+    def D(e):
+        return ca.jtimes(e, y, ydot)
+
+    return X, P, p, D
+
+
+@lru_cache(maxsize=None)
+def quadrotor_jet_function() -> ca.Function:
+    r"""Quadrotor position and cable direction with their derivatives 0..4 (``quad_jet``).
+
+    Same inputs as :func:`flatness_function`. :math:`q^{(k)}` is :math:`D^k q` with the same
+    jet operator (:math:`q^{(3)}` needs :math:`x_L^{(5)}`, :math:`q^{(4)}` needs
+    :math:`x_L^{(6)}`), and :math:`x_Q^{(k)} = x_L^{(k)} - l\, q^{(k)}` (eq. 1 differentiated).
+
+    Outputs
+    -------
+    xQ_d : 3x5
+        Column ``k`` is :math:`x_Q^{(k)}` (position, velocity, acceleration, jerk, snap).
+    q_d : 3x5
+        Column ``k`` is :math:`q^{(k)}` (columns 0..2 equal the map's ``q, dq, ddq``).
+    """
+    X, P, p, D = _symbols()
+    _, _, l, g, _ = unpack_params(p)
+    a_g = X[:, 2] + g * ca.DM([0, 0, 1])
+    qs = [-a_g / ca.norm_2(a_g)]
+    for _ in range(N_XQ_DERIVS - 1):
+        qs.append(D(qs[-1]))
+    xQ = [X[:, k] - l * qs[k] for k in range(N_XQ_DERIVS)]
+    return ca.Function("quad_jet", [X, P, p], [ca.horzcat(*xQ), ca.horzcat(*qs)],
+                       ["xL_d", "psi_d", "p"], list(JET_OUTPUT_NAMES), {"cse": True})
 
 
 @lru_cache(maxsize=None)
@@ -98,17 +143,8 @@ def flatness_function() -> ca.Function:
     tension : 1x1
         Cable tension :math:`T = m_L \\|\\ddot x_L + g e_3\\|` (N).
     """
-    X = ca.SX.sym("xL_d", 3, N_XL_DERIVS)
-    P = ca.SX.sym("psi_d", 1, N_PSI_DERIVS)
-    p = ca.SX.sym("p", N_PARAMS)
+    X, P, p, D = _symbols()
     mQ, mL, l, g, J = unpack_params(p)
-
-    # jet: y = (x_L..x_L^(5), psi, psi'), ydot = (x_L'..x_L^(6), psi', psi'')
-    y = ca.vertcat(ca.vec(X[:, 0:6]), P[0], P[1])
-    ydot = ca.vertcat(ca.vec(X[:, 1:7]), P[1], P[2])
-
-    def D(e):
-        return ca.jtimes(e, y, ydot)
 
     e3 = ca.DM([0, 0, 1])
     xL, vL, aL = X[:, 0], X[:, 1], X[:, 2]
@@ -142,6 +178,11 @@ def flatness_function() -> ca.Function:
 @lru_cache(maxsize=64)
 def _mapped(n: int) -> ca.Function:
     return flatness_function().map(n, "serial")
+
+
+@lru_cache(maxsize=64)
+def _mapped_jet(n: int) -> ca.Function:
+    return quadrotor_jet_function().map(n, "serial")
 
 
 def _as_derivs(xL_derivs, psi_derivs):
@@ -196,15 +237,8 @@ class FlatnessMap:
             One entry per output of :func:`flatness_function`: 3-vectors as (N, 3),
             ``R`` as (N, 3, 3), ``f`` and ``tension`` as (N,).
         """
-        X, P = _as_derivs(xL_derivs, psi_derivs)
-        N = X.shape[0]
-        if N == 0:
-            raise ValueError("evaluate needs at least one point")
-        F = _mapped(N)
-        Xin = np.transpose(X, (1, 0, 2)).reshape(3, N_XL_DERIVS * N)
-        Pin = P.reshape(1, N_PSI_DERIVS * N)
-        pin = np.repeat(self.p[:, None], N, axis=1)
-        res = F(Xin, Pin, pin)
+        N, args = self._inputs(xL_derivs, psi_derivs)
+        res = _mapped(N)(*args)
         out = {}
         for name, val in zip(OUTPUT_NAMES, res):
             a = np.array(val)
@@ -215,6 +249,34 @@ class FlatnessMap:
             else:
                 out[name] = a.T.copy()
         return out
+
+    def _inputs(self, xL_derivs, psi_derivs):
+        X, P = _as_derivs(xL_derivs, psi_derivs)
+        N = X.shape[0]
+        if N == 0:
+            raise ValueError("evaluate needs at least one point")
+        Xin = np.transpose(X, (1, 0, 2)).reshape(3, N_XL_DERIVS * N)
+        Pin = P.reshape(1, N_PSI_DERIVS * N)
+        pin = np.repeat(self.p[:, None], N, axis=1)
+        return N, (Xin, Pin, pin)
+
+    def quadrotor_jet(self, xL_derivs, psi_derivs) -> dict:
+        """:func:`quadrotor_jet_function` at ``N`` points (inputs as :meth:`evaluate`).
+
+        Returns
+        -------
+        dict
+            ``"xQ_d"`` and ``"q_d"``, each (N, 3, 5): ``[:, :, k]`` is the k-th derivative.
+        """
+        N, args = self._inputs(xL_derivs, psi_derivs)
+        res = _mapped_jet(N)(*args)
+        return {name: np.array(val).reshape(3, N, N_XQ_DERIVS).transpose(1, 0, 2).copy()
+                for name, val in zip(JET_OUTPUT_NAMES, res)}
+
+    def quadrotor_jet_at(self, reference, t) -> dict:
+        """:meth:`quadrotor_jet` along a flat reference at times ``t``."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        return self.quadrotor_jet(*reference.flat_derivatives(t))
 
     def at(self, reference, t) -> dict:
         """Evaluate along a flat reference (``reference.flat_derivatives(t)``) at times ``t``."""

@@ -72,6 +72,23 @@ class PlanResult:
         """:meth:`sample` on the uniform grid ``t = 0..duration`` (step <= ``dt``)."""
         return self.sample(self.sample_times(dt))
 
+    # ------------------------------------------------------------ interop (planner.interop) -
+    def rotorpy_trajectory(self, body: str = "quadrotor"):
+        """rotorpy trajectory of the quadrotor (default) or the load, for this vehicle."""
+        return self.trajectory.rotorpy_trajectory(body, self.mission.vehicle)
+
+    def udaan_setpoint(self):
+        """udaan setpoint of the load: ``get(t) -> (pos, vel, acc)``, ``get_jet(t, order)``."""
+        return self.trajectory.udaan_setpoint()
+
+    def to_scipy(self):
+        """The load spline as ``scipy.interpolate.BSpline`` (t in s)."""
+        return self.trajectory.to_scipy()
+
+    def to_drake(self):
+        """The load spline as ``pydrake.trajectories.BsplineTrajectory`` (needs drake)."""
+        return self.trajectory.to_drake()
+
     def sidecar(self) -> dict:
         """The sidecar JSON dict of ``shared/spec/interfaces.md``, extended.
 

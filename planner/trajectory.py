@@ -165,6 +165,42 @@ class FlatTrajectory:
         misfit = float(np.max(np.abs(basis_matrix(knots, degree, tau, 0) @ P - xL)))
         return traj, misfit
 
+    # ------------------------------------------------------------ interop (planner.interop) -
+    def rotorpy_trajectory(self, body: str = "quadrotor", params=None):
+        """A rotorpy trajectory (``update(t)`` -> flat-output dict) of the quadrotor or load.
+
+        ``body="quadrotor"`` needs the vehicle ``params`` (VehicleParams);
+        see :class:`planner.interop.RotorpyTrajectory`.
+        """
+        from .interop import RotorpyTrajectory
+
+        return RotorpyTrajectory(self, params, body)
+
+    def udaan_setpoint(self):
+        """An udaan load setpoint (``get(t)``, ``get_jet(t, order)``);
+        see :class:`planner.interop.UdaanSetpoint`."""
+        from .interop import UdaanSetpoint
+
+        return UdaanSetpoint(self)
+
+    def to_scipy(self):
+        """The load spline as ``scipy.interpolate.BSpline`` in seconds.
+
+        See :func:`planner.interop.to_scipy`.
+        """
+        from .interop import to_scipy
+
+        return to_scipy(self)
+
+    def to_drake(self):
+        """The load spline as ``pydrake`` ``BsplineTrajectory``.
+
+        See :func:`planner.interop.to_drake` (needs the optional ``drake`` package).
+        """
+        from .interop import to_drake
+
+        return to_drake(self)
+
     # ------------------------------------------------------------ serialisation ---------
     def to_dict(self) -> dict:
         """JSON-safe lossless dict (plain Python floats; ``json`` writes them with repr)."""

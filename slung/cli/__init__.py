@@ -68,6 +68,7 @@ COMMANDS: tuple[Any, ...] = (
     "slung.cli.verify",
     "slung.cli.plot",
     "slung.cli.bench",
+    "slung.cli.export",
 )
 
 

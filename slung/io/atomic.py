@@ -10,7 +10,7 @@ import tempfile
 
 from dynamics.errors import InvalidInputError
 
-__all__ = ["replace_atomically", "atomic_target"]
+__all__ = ["replace_atomically", "atomic_target", "write_atomically"]
 
 
 def _umask() -> int:
@@ -38,3 +38,20 @@ def atomic_target(path: str) -> tuple[str, str]:
     fd, tmp = tempfile.mkstemp(prefix=".slung-", suffix=suffix, dir=d)
     os.close(fd)
     return path, tmp
+
+
+def write_atomically(path, write) -> str:
+    """Call ``write(tmp_path)`` on a temporary file next to ``path``, then rename it to ``path``.
+
+    On any failure (including ``KeyboardInterrupt``) the temporary file is removed and an
+    earlier ``path`` is left untouched. ``write`` may replace the (empty) temporary file.
+    Returns ``path``.
+    """
+    path, tmp = atomic_target(path)
+    try:
+        write(tmp)
+        replace_atomically(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
