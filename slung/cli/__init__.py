@@ -70,6 +70,7 @@ COMMANDS: tuple[Any, ...] = (
     "slung.cli.plot",
     "slung.cli.export",
     "slung.cli.bench",
+    "slung.cli.export",
 )
 
 

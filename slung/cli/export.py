@@ -5,7 +5,11 @@ runner takes the parsed arguments and returns the exit code. Options that belong
 format default to ``None`` so that a runner can tell "not given" from a value and reject
 options of another format.
 
-``--format crazyswarm`` (:mod:`slung.io.crazyswarm`): the Crazyswarm / uav_trajectories
+- ``mcap``: a Foxglove recording (3D scene, poses, plottable thrust/tension/rotor channels;
+  :mod:`slung.io.mcap_export`, needs ``foxglove-sdk``);
+- ``parquet``: the CSV's columns with the sidecar JSON in the file metadata
+  (:mod:`slung.io.parquet_export`, needs ``pyarrow``);
+- ``crazyswarm`` (:mod:`slung.io.crazyswarm`): the Crazyswarm / uav_trajectories
 polynomial CSV for the Crazyflie's high-level commander. Prints the pieces, the errors
 (float64 and after float32 rounding, as the firmware evaluates them) and the memory needed;
 one warning line when the pieces exceed the trajectory memory (``--split`` writes parts that
@@ -16,11 +20,18 @@ The module top level stays light (no numpy/casadi import).
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import sys
 from typing import Any, Callable
 
-__all__ = ["add_parser", "run", "FORMATS"]
+__all__ = ["add_parser", "run", "FORMATS", "export_file"]
+
+#: file formats written by a plain writer: format -> (writer "module:function", suffix).
+_WRITERS: dict[str, tuple[str, str]] = {
+    "mcap": ("slung.io.mcap_export:write_mcap", ".mcap"),
+    "parquet": ("slung.io.parquet_export:write_parquet", ".parquet"),
+}
 
 #: Crazyswarm-only options: (dest, flag, default).
 _CRAZYSWARM_OPTIONS = (("body", "--body", "load"), ("tolerance", "--tolerance", 1e-3),
@@ -37,10 +48,11 @@ def add_parser(subparsers: Any) -> None:
                     + "; ".join(f"{k}: {v[0]}" for k, v in FORMATS.items()) + ".")
     p.add_argument("csv", metavar="PLAN.csv", help="trajectory CSV (its sidecar PLAN.json "
                                                    "next to it, with the exact spline)")
-    p.add_argument("--format", required=True, choices=tuple(FORMATS),
+    p.add_argument("--format", "-f", required=True, choices=tuple(FORMATS),
                    help="output format")
-    p.add_argument("-o", "--output", required=True, metavar="OUT",
-                   help="output file (crazyswarm: OUT.csv; with --split OUT_part1.csv, ...)")
+    p.add_argument("-o", "--output", metavar="OUT",
+                   help="output file (crazyswarm, required: OUT.csv, with --split "
+                        "OUT_part1.csv, ...; mcap/parquet: default PLAN.mcap / PLAN.parquet)")
     g = p.add_argument_group("crazyswarm options")
     g.add_argument("--body", choices=("load", "quadrotor"), default=None,
                    help="load (default): the load path, exact pieces, for a payload "
@@ -92,8 +104,53 @@ def _warn(message: str) -> None:
     print(f"slung: warning: {message}", file=sys.stderr, flush=True)
 
 
+def _writer(fmt: str):
+    target, _ = _WRITERS[fmt]
+    module, _, name = target.partition(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def _check_plain_output(out: str, csv_path: str) -> None:
+    from dynamics.errors import InvalidInputError
+    from slung.io.trajectory_files import sidecar_path
+
+    absolute = os.path.abspath(out)
+    if absolute in (os.path.abspath(csv_path), os.path.abspath(sidecar_path(csv_path))):
+        raise InvalidInputError(f"output {out} would overwrite the input trajectory files")
+    if os.path.isdir(out):
+        raise InvalidInputError(f"output {out} is a directory")
+    d = os.path.dirname(absolute)
+    if not os.path.isdir(d):
+        raise InvalidInputError(f"output directory {d} does not exist")
+    if not os.access(d, os.W_OK):
+        raise InvalidInputError(f"output directory {d} is not writable")
+
+
+def export_file(csv_path: str, fmt: str, output: str | None = None) -> str:
+    """Export ``csv_path`` (+ sidecar) as ``fmt``; returns the written path."""
+    from dynamics.errors import InvalidInputError
+    from slung.io.trajectory_files import read_trajectory_files
+
+    if fmt not in _WRITERS:
+        raise InvalidInputError(f"unknown export format {fmt!r}; choose one of "
+                                f"{', '.join(sorted(_WRITERS))}")
+    out = output or os.path.splitext(csv_path)[0] + _WRITERS[fmt][1]
+    _check_plain_output(out, csv_path)
+    writer = _writer(fmt)
+    return writer(read_trajectory_files(csv_path), out)
+
+
+def _run_plain(args: argparse.Namespace) -> int:
+    print(export_file(args.csv, args.format, args.output))
+    return 0
+
+
 def _run_crazyswarm(args: argparse.Namespace) -> int:
+    from dynamics.errors import InvalidInputError
     from slung.io.crazyswarm import BYTES_PER_PIECE, export_crazyswarm
+
+    if args.output is None:
+        raise InvalidInputError("--format crazyswarm needs -o OUT.csv")
 
     opts = {dest: (default if getattr(args, dest, None) is None else getattr(args, dest))
             for dest, _, default in _CRAZYSWARM_OPTIONS}
@@ -135,6 +192,10 @@ def _run_crazyswarm(args: argparse.Namespace) -> int:
 
 #: ``--format`` name -> (description, runner). Add a format here (and in README.md).
 FORMATS: dict[str, tuple[str, Callable[[argparse.Namespace], int]]] = {
+    "mcap": ("Foxglove/rerun MCAP recording: 3D scene, poses, thrust/tension/rotor channels",
+             _run_plain),
+    "parquet": ("the CSV's columns with the sidecar in the Parquet metadata (pandas attrs)",
+                _run_plain),
     "crazyswarm": ("Crazyswarm / uav_trajectories piecewise degree-7 polynomial CSV for the "
                    "Crazyflie high-level commander", _run_crazyswarm),
 }
