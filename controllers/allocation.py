@@ -13,10 +13,15 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from dynamics.cache import BoundedCache
 from dynamics.errors import InvalidInputError
 from dynamics.rotors import RotorModel, allocate
 
-__all__ = ["RotorAllocated"]
+__all__ = ["RotorAllocated", "ALLOCATED_LAWS"]
+
+#: Allocated laws by (inner law, rotors, range); the inner law is kept in the entry so that
+#: its id cannot be reused while the entry lives.
+ALLOCATED_LAWS = BoundedCache(maxsize=16)
 
 
 class RotorAllocated:
@@ -45,14 +50,17 @@ class RotorAllocated:
         """``law(t, x_full, taut, ref) -> u_realised[4]``: the controller's law, allocated."""
         if self._law is None:
             inner = self.controller.casadi_law()
-            ins = [ca.SX.sym(inner.name_in(i), inner.sparsity_in(i))
-                   for i in range(inner.n_in())]
-            u = inner(*ins)
-            u_real, _ = allocate(u, self.rotors.mixer, self.lo, self.hi)
-            self._law = ca.Function(inner.name() + "_rotors", ins, [u_real],
-                                    [inner.name_in(i) for i in range(inner.n_in())], ["u"],
-                                    {"cse": True})
+            key = (id(inner), self.rotors, self.lo, self.hi)
+            law, _inner = ALLOCATED_LAWS.get(key, lambda: (self._build(inner), inner))
+            self._law = law
         return self._law
+
+    def _build(self, inner: ca.Function) -> ca.Function:
+        ins = [ca.SX.sym(inner.name_in(i), inner.sparsity_in(i)) for i in range(inner.n_in())]
+        u_real, _ = allocate(inner(*ins), self.rotors.mixer, self.lo, self.hi)
+        return ca.Function(inner.name() + "_rotors", ins, [u_real],
+                           [inner.name_in(i) for i in range(inner.n_in())], ["u"],
+                           {"cse": True})
 
     def reference_values(self, t):
         return self.controller.reference_values(t)

@@ -36,6 +36,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from dynamics.cache import BoundedCache
 from dynamics.errors import InvalidInputError
 from dynamics.flatness import OUTPUT_NAMES, flatness_function, rotation_from_thrust_axis
 from dynamics.models import params_vector, slack_dynamics, taut_dynamics, unpack_params
@@ -263,14 +264,14 @@ def load_attitude_force(q, dq, qd, dqd, ddqd, Fn, gains, mQ, l):
     return Fn - Fpd - Fff
 
 
+#: The (law, monitor) Functions of the controller configurations in use (a few per process:
+#: a configuration is a controller class, a vehicle and its options).
+BUILD_CACHE = BoundedCache(maxsize=32)
+
+
 def _cached_build(builder, key):
     """Build the (law, monitor) Functions once per controller configuration."""
-    if key not in _BUILD_CACHE:
-        _BUILD_CACHE[key] = builder()
-    return _BUILD_CACHE[key]
-
-
-_BUILD_CACHE: dict = {}
+    return BUILD_CACHE.get(key, builder)
 
 
 class GeometricController:

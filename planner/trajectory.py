@@ -17,12 +17,16 @@ import numpy as np
 
 from dynamics.errors import TrajectoryFileError
 
-from .spline import basis_matrix, basis_stack, clamped_uniform_knots, derivative_gram, yaw_profile
+from .spline import basis_matrix, clamped_uniform_knots, derivative_gram, yaw_profile
 
 __all__ = ["FlatTrajectory"]
 
 #: ``type`` tag written by :meth:`FlatTrajectory.to_dict`.
 TRAJECTORY_TYPE = "bspline_tau"
+
+#: Largest yaw misfit (rad) accepted when a CSV's yaw is fitted (0.06 deg: far below what
+#: the tracking tolerances can notice; a planner's smooth yaw fits to ~1e-9 rad).
+YAW_FIT_TOLERANCE = 1e-3
 
 
 def _ro(a) -> np.ndarray:
@@ -52,6 +56,10 @@ class FlatTrajectory:
     yaw_values : ndarray, shape (K,)
         Yaw in rad at the breakpoints (C^2 quintic-smoothstep profile between them,
         :func:`planner.spline.yaw_profile`).
+    yaw_control_points : ndarray, shape (n_ctrl,), optional
+        When given, the yaw is a B-spline on the same knots and degree as :math:`x_L`,
+        :math:`\psi^{(k)}(t) = T^{-k} \sum_i c_i B_i^{(k)}(t/T)` (rad), and the breakpoints
+        only record its end values (a free yaw, or one fitted to a CSV).
     """
 
     duration: float
@@ -60,6 +68,7 @@ class FlatTrajectory:
     control_points: np.ndarray
     yaw_breaks: np.ndarray
     yaw_values: np.ndarray
+    yaw_control_points: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         T = float(self.duration)
@@ -86,6 +95,13 @@ class FlatTrajectory:
         object.__setattr__(self, "control_points", P)
         object.__setattr__(self, "yaw_breaks", yb)
         object.__setattr__(self, "yaw_values", yv)
+        if self.yaw_control_points is not None:
+            c = _ro(self.yaw_control_points)
+            if c.shape != (P.shape[0],) or not np.all(np.isfinite(c)):
+                raise TrajectoryFileError(
+                    f"yaw_control_points must be {P.shape[0]} finite numbers (one per control "
+                    f"point of x_L), got shape {c.shape}")
+            object.__setattr__(self, "yaw_control_points", c)
 
     # ------------------------------------------------------------ FlatReference ---------
     def flat_derivatives(self, t) -> tuple[np.ndarray, np.ndarray]:
@@ -101,12 +117,29 @@ class FlatTrajectory:
         t = np.atleast_1d(np.asarray(t, dtype=float))
         T = self.duration
         tau = np.clip(t / T, 0.0, 1.0)
-        S = basis_stack(self.knots, self.degree, tau, 7)             # (7, N, n)
-        X = np.einsum("knc,cd->ndk", S, self.control_points)          # tau-derivatives
-        X = X * (T ** -np.arange(7.0))[None, None, :]
-        Y = yaw_profile(self.yaw_breaks, self.yaw_values, tau)
+        X = np.empty((tau.size, 3, 7))
+        spl = self._splines()
+        for k in range(7):                                            # tau-derivatives
+            X[:, :, k] = spl[0](tau, nu=k) * T ** -k
+        if self.yaw_control_points is None:
+            Y = yaw_profile(self.yaw_breaks, self.yaw_values, tau)
+        else:
+            Y = np.column_stack([spl[1](tau, nu=k) for k in range(3)])
         Y = Y * (T ** -np.arange(3.0))[None, :]
         return X, Y
+
+    def _splines(self):
+        """scipy ``BSpline``s of x_L (and the yaw spline) in tau, built once (compiled de Boor:
+        the local evaluation costs O(d^2) per sample instead of a dense basis matrix)."""
+        cached = self.__dict__.get("_spl")
+        if cached is None:
+            from scipy.interpolate import BSpline
+
+            yaw = (None if self.yaw_control_points is None else
+                   BSpline(self.knots, self.yaw_control_points, self.degree))
+            cached = (BSpline(self.knots, self.control_points, self.degree), yaw)
+            object.__setattr__(self, "_spl", cached)
+        return cached
 
     def sample(self, t, params) -> dict:
         """Every flatness-map output at times ``t`` for vehicle ``params`` (VehicleParams).
@@ -129,7 +162,9 @@ class FlatTrajectory:
         ``snap_weight * rows * tr(P^T G_4 P)`` so that data that is not C^6 (e.g. a
         collocation plan, whose acceleration has kinks) does not produce wild 5th/6th
         derivatives (measured: the collocation rest-to-rest CSV diverged in closed loop
-        without it, flew to 7.7 mm with it); yaw must be constant.
+        without it, flew to 7.7 mm with it). A time-varying yaw is fitted the same way on
+        the same knots (:attr:`yaw_control_points`); its misfit must stay below
+        :data:`YAW_FIT_TOLERANCE`.
 
         Returns
         -------
@@ -139,7 +174,7 @@ class FlatTrajectory:
         Raises
         ------
         TrajectoryFileError
-            Too few rows, a time grid not starting at 0, or a time-varying yaw.
+            Too few rows, a time grid not starting at 0, or a yaw that no spline fits.
         """
         t = np.asarray(t, dtype=float)
         if t.size < 4 * (degree + 1) or t[0] != 0.0 or not t[-1] > 0:
@@ -147,10 +182,6 @@ class FlatTrajectory:
                 f"cannot fit a degree-{degree} spline to {t.size} rows (need >= "
                 f"{4 * (degree + 1)} rows from t = 0)")
         psi = np.asarray(psi, dtype=float)
-        if np.ptp(psi) > 1e-9:
-            raise TrajectoryFileError(
-                "cannot rebuild a time-varying yaw from the CSV: the sidecar needs the exact "
-                "'trajectory' entry written by 'slung plan'")
         T = float(t[-1])
         n = max(degree + 1, t.size // rows_per_ctrl)
         knots = clamped_uniform_knots(n, degree)
@@ -160,9 +191,19 @@ class FlatTrajectory:
                        np.asarray(aL, float) * T ** 2])
         G = derivative_gram(knots, degree, 4)
         P = np.linalg.solve(A.T @ A + snap_weight * A.shape[0] * G, A.T @ Y)
+        B0 = basis_matrix(knots, degree, tau, 0)
+        yaw_c = None
+        if np.ptp(psi) > 1e-9:
+            yaw_c = np.linalg.solve(B0.T @ B0 + snap_weight * B0.shape[0] * G, B0.T @ psi)
+            yaw_miss = float(np.max(np.abs(B0 @ yaw_c - psi)))
+            if yaw_miss > YAW_FIT_TOLERANCE:
+                raise TrajectoryFileError(
+                    f"cannot rebuild the yaw from the CSV: a C^6 spline fit misses it by "
+                    f"{yaw_miss:.3g} rad (> {YAW_FIT_TOLERANCE:g} rad)")
         traj = cls(duration=T, degree=degree, knots=knots, control_points=P,
-                   yaw_breaks=np.array([0.0, 1.0]), yaw_values=np.array([psi[0], psi[0]]))
-        misfit = float(np.max(np.abs(basis_matrix(knots, degree, tau, 0) @ P - xL)))
+                   yaw_breaks=np.array([0.0, 1.0]), yaw_values=np.array([psi[0], psi[-1]]),
+                   yaw_control_points=yaw_c)
+        misfit = float(np.max(np.abs(B0 @ P - xL)))
         return traj, misfit
 
     # ------------------------------------------------------------ interop (planner.interop) -
@@ -210,7 +251,9 @@ class FlatTrajectory:
                 "knots": [float(v) for v in self.knots],
                 "control_points": [[float(v) for v in row] for row in self.control_points],
                 "yaw_breaks": [float(v) for v in self.yaw_breaks],
-                "yaw_values": [float(v) for v in self.yaw_values]}
+                "yaw_values": [float(v) for v in self.yaw_values],
+                **({} if self.yaw_control_points is None else
+                   {"yaw_control_points": [float(v) for v in self.yaw_control_points]})}
 
     @classmethod
     def from_dict(cls, d) -> "FlatTrajectory":
@@ -229,7 +272,9 @@ class FlatTrajectory:
                        knots=np.array(d["knots"], dtype=float),
                        control_points=np.array(d["control_points"], dtype=float),
                        yaw_breaks=np.array(d["yaw_breaks"], dtype=float),
-                       yaw_values=np.array(d["yaw_values"], dtype=float))
+                       yaw_values=np.array(d["yaw_values"], dtype=float),
+                       yaw_control_points=(None if d.get("yaw_control_points") is None else
+                                           np.array(d["yaw_control_points"], dtype=float)))
         except (TypeError, ValueError) as exc:
             if isinstance(exc, TrajectoryFileError):
                 raise

@@ -49,16 +49,36 @@ def test_verify_without_spline_uses_the_fit(flat_csv, tmp_path, capsys):
 
 
 def test_verify_a_collocation_plan(tmp_path, capsys):
+    """A collocation plan (no exact spline) is verified through the C^6 fit of its rows.
+
+    Without the rotor model: with rotor limits the collocation optimum is bang-bang in the
+    rotor thrusts, whose kinks no C^6 fit reproduces (the fitted plan asks for rotor thrusts
+    of +-20 N, measured), so such plans are verified from the flat planner's exact spline.
+    """
+    from slung.io.examples import example_text
+
+    mission = tmp_path / "r2r.toml"
+    mission.write_text("\n".join(line for line in example_text("rest_to_rest").splitlines()
+                                 if not line.startswith(("arm_length", "rotor_", "torque_"))))
     out = tmp_path / "c.csv"
-    assert main(["plan", "--example", "rest_to_rest", "--method", "collocation", "-o", str(out),
+    assert main(["plan", str(mission), "--method", "collocation", "-o", str(out),
                  "--quiet"]) == 0
     assert json.loads(out.with_suffix(".json").read_text())["solver"]["method"] == "collocation"
     assert main(["verify", str(out)]) == 0
     assert "verification PASSED" in capsys.readouterr().out
 
 
-def test_time_varying_yaw_cannot_be_fitted():
+def test_time_varying_yaw_is_fitted_and_a_jumping_one_is_refused():
+    """A smooth time-varying yaw (a collocation plan's, with rotor limits) is fitted on the
+    load's knots within YAW_FIT_TOLERANCE; a yaw that jumps cannot be, and says so."""
+    from planner.trajectory import YAW_FIT_TOLERANCE
+
     t = np.linspace(0, 1, 100)
     z = np.zeros((100, 3))
-    with pytest.raises(ValueError, match="time-varying yaw"):
-        FlatTrajectory.fit_samples(t, z, z, z, np.linspace(0, 1, 100))
+    psi = 0.3 * np.sin(2 * np.pi * t)
+    traj, _ = FlatTrajectory.fit_samples(t, z, z, z, psi)
+    fitted = traj.flat_derivatives(t)[1][:, 0]
+    assert np.max(np.abs(fitted - psi)) <= YAW_FIT_TOLERANCE
+    assert FlatTrajectory.from_dict(traj.to_dict()).to_dict() == traj.to_dict()
+    with pytest.raises(ValueError, match="cannot rebuild the yaw"):
+        FlatTrajectory.fit_samples(t, z, z, z, np.where(t < 0.5, 0.0, 1.0))

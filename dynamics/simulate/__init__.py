@@ -47,9 +47,9 @@ from .result import STATUSES, Event, HybridState, SimulationResult
 from .run import CHUNK_STEPS as CHUNK_STEPS
 from .run import SINGLE_AFTER_INTERRUPT as SINGLE_AFTER_INTERRUPT
 from .run import simulate
-from .steps import step_function
+from .steps import BufferedFunction, step_function
 
 # The tuning constants CHUNK_STEPS, SINGLE_AFTER_INTERRUPT, SLACK_TOL_REL and EVENT_XTOL stay
 # importable from here (explicit re-exports above), as before the split, outside __all__.
-__all__ = ["HybridState", "Event", "SimulationResult", "simulate", "STATUSES",
+__all__ = ["HybridState", "Event", "SimulationResult", "simulate", "STATUSES", "BufferedFunction",
            "MAX_EVENTS_PER_STEP", "step_function", "jit_cache_dir"]

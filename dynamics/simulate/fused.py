@@ -93,6 +93,10 @@ class FusedLawCache:
             raise InvalidInputError(f"maxsize must be an integer >= 0, got {maxsize!r}")
         self.maxsize = int(maxsize)
         self._entries: OrderedDict = OrderedDict()
+        # id(law) -> (law, serialised law): serialising a large law costs ~25 ms, paid once per
+        # Function object (the object is kept, so its id cannot be reused); bounded like
+        # the entries
+        self._serial: OrderedDict = OrderedDict()
 
     def __len__(self) -> int:
         return len(self._entries)
@@ -117,10 +121,18 @@ class FusedLawCache:
             ``{mode: (fused_step, fused_chunk)}`` and a note on the JIT outcome (``''``
             without JIT; prefixed ``'in-process cache; '`` on a hit).
         """
-        try:
-            ser = law.serialize()
-        except Exception:  # pragma: no cover - non-serializable law (e.g. external callback)
-            ser = None
+        hit = self._serial.get(id(law))
+        if hit is not None and hit[0] is law:
+            ser = hit[1]
+        else:
+            try:
+                ser = law.serialize()
+            except Exception:  # pragma: no cover - non-serializable law (external callback)
+                ser = None
+            if self.maxsize > 0:
+                self._serial[id(law)] = (law, ser)
+                while len(self._serial) > self.maxsize:
+                    self._serial.popitem(last=False)
         key = None if ser is None else (ser, n_ref, n_lawpar, chunk, bool(jit))
         if key is not None and key in self._entries:
             self._entries.move_to_end(key)
@@ -136,6 +148,7 @@ class FusedLawCache:
     def clear(self) -> None:
         """Drop every entry."""
         self._entries.clear()
+        self._serial.clear()
 
 
 #: The default cache used by :func:`dynamics.simulate.simulate` (a few laws only).

@@ -249,3 +249,7 @@ class _Buffered:
             a[:] = np.ravel(v)
         self._eval()
         return [o.copy() for o in self.outs]
+
+
+#: Public name of :class:`_Buffered` (used by other engines, e.g. slung's MuJoCo loop).
+BufferedFunction = _Buffered

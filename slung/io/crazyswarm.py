@@ -275,9 +275,9 @@ class _Refiner:
 
     def reference(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Plan's exported position (N, 3) and yaw (N,) at normalised times ``tau``."""
-        from planner.spline import basis_matrix, yaw_profile
+        from planner.spline import basis_matrix
 
-        psi = yaw_profile(self.traj.yaw_breaks, self.traj.yaw_values, tau)[:, 0]
+        psi = self.traj.flat_derivatives(np.asarray(tau) * self.T)[1][:, 0]
         if self.body == "load":
             B = basis_matrix(self.traj.knots, self.traj.degree, tau, 0)
             return B @ self.traj.control_points, psi

@@ -191,7 +191,9 @@ class YawPieces:
     Between breakpoints :math:`\beta_i < \beta_{i+1}` (normalised time) the yaw is
     :math:`\psi_i + (\psi_{i+1} - \psi_i)\,s(u)`, :math:`u = (\tau - \beta_i)/(\beta_{i+1} -
     \beta_i)`: a quintic in :math:`t`, C^2 at the breakpoints. A constant profile (all values
-    equal, or one breakpoint) is the constant ``values[0]``, as in ``yaw_profile``.
+    equal, or one breakpoint) is the constant ``values[0]``, as in ``yaw_profile``. A yaw
+    spline (``traj.yaw_control_points``, same knots as the load) is a degree-7 polynomial on
+    each knot span, exported exactly like the load.
     """
 
     #: A breakpoint closer than this (normalised time) to a piece end counts as the end.
@@ -201,12 +203,15 @@ class YawPieces:
         self.T = float(traj.duration)
         self.breaks = np.asarray(traj.yaw_breaks, dtype=float)
         self.values = np.asarray(traj.yaw_values, dtype=float)
-        self.constant = self.breaks.size < 2 or bool(np.all(self.values == self.values[0]))
+        self.traj = traj
+        self.spline = getattr(traj, "yaw_control_points", None)
+        self.constant = self.spline is None and (
+            self.breaks.size < 2 or bool(np.all(self.values == self.values[0])))
 
     def interior_breaks(self, tau_a: float, tau_b: float) -> np.ndarray:
         """Breakpoints strictly inside ``(tau_a, tau_b)`` (none for a constant yaw)."""
-        if self.constant:
-            return np.zeros(0)
+        if self.constant or self.spline is not None:
+            return np.zeros(0)         # a spline yaw: pieces lie inside knot spans already
         b = self.breaks[1:-1]
         return b[(b > tau_a + self.EDGE) & (b < tau_b - self.EDGE)]
 
@@ -219,6 +224,11 @@ class YawPieces:
     def coefficients(self, seg: int, t0: float) -> np.ndarray:
         """Yaw segment ``seg`` as 8 coefficients of powers of ``t - t0`` (t0 in s)."""
         c = np.zeros(N_COEFFS)
+        if self.spline is not None:    # derivatives at t0 (right-continuous on a knot)
+            tau0 = min(max(t0 / self.T, 0.0), 1.0)
+            S = basis_stack(self.traj.knots, self.traj.degree, np.array([tau0]), N_COEFFS)
+            d = np.einsum("knc,c->k", S, self.spline) * self.T ** -np.arange(float(N_COEFFS))
+            return d / _FACT
         if self.constant:
             c[0] = self.values[0] if self.values.size else 0.0
             return c

@@ -228,7 +228,8 @@ def _fly(fl: _Flight, options: VerifyOptions, planned_samples, rotors) -> Verifi
             saturate=options.saturate)
     else:
         from dynamics.simulate import simulate
-        sim = simulate(fl.plant, fl.x0, "taut", fl.ctrl, fl.t_final, dt=options.dt)
+        sim = simulate(fl.plant, fl.x0, "taut", fl.ctrl, fl.t_final, dt=options.dt,
+                       jit=options.jit)
     return _report(fl, options, sim, planned_samples, clipped)
 
 
@@ -286,7 +287,8 @@ def _report(fl: _Flight, options: VerifyOptions, sim, planned_samples,
     wall = float(sim.stats.get("wall_time", float("nan")))
     stats = {"wall_time": wall, "steps": sim.stats.get("steps"), "events": len(sim.events),
              "real_time_factor": t_final / wall if wall > 0 else float("inf"),
-             "sim_path": sim.stats.get("path"), "engine": options.engine}
+             "sim_path": sim.stats.get("path"), "engine": options.engine,
+             "jit": sim.stats.get("jit")}
     if "engine" in sim.stats:
         stats["engine_model"] = sim.stats["engine"]
     if not sim.success:

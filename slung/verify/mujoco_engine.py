@@ -44,7 +44,7 @@ import numpy as np
 
 from dynamics.errors import InvalidInputError
 from dynamics.params import VehicleParams
-from dynamics.simulate import Event, SimulationResult, _Buffered
+from dynamics.simulate import BufferedFunction, Event, SimulationResult
 from dynamics.state import F_R, F_XQ, N_FULL, N_INPUT, SLACK, TAUT, full_from_slack
 
 from .mujoco_model import RotorModel, build_mjcf, cable_effective_stiffness
@@ -223,7 +223,7 @@ def simulate_mujoco(plant: VehicleParams, x0_full, controller, t_final: float, *
     n = max(1, int(math.ceil(t_final / dt - 1e-9)))
     times = np.minimum(np.arange(n + 1) * dt, t_final)
     times[-1] = t_final
-    law = _Buffered(controller.casadi_law())
+    law = BufferedFunction(controller.casadi_law())
     ref_all = np.asarray(controller.reference_values(times), dtype=float)
     # start on the stretched cable (its static stretch at the hover tension): a tendon at
     # exactly l would leave the limit inactive, and the load falling, for the first step
