@@ -194,7 +194,9 @@ class FlatTrajectory:
         B0 = basis_matrix(knots, degree, tau, 0)
         yaw_c = None
         if np.ptp(psi) > 1e-9:
-            yaw_c = np.linalg.solve(B0.T @ B0 + snap_weight * B0.shape[0] * G, B0.T @ psi)
+            # a much lighter snap penalty than the position's: the yaw enters the map only up to
+            # its 2nd derivative (b1d), so its fit need not damp higher ones
+            yaw_c = np.linalg.solve(B0.T @ B0 + 1e-4 * snap_weight * B0.shape[0] * G, B0.T @ psi)
             yaw_miss = float(np.max(np.abs(B0 @ yaw_c - psi)))
             if yaw_miss > YAW_FIT_TOLERANCE:
                 raise TrajectoryFileError(
