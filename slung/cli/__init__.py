@@ -66,6 +66,7 @@ COMMANDS: tuple[Any, ...] = (
     "slung.cli.plan:PlanCommand",
     "slung.cli.plan:ExamplesCommand",
     "slung.cli.verify",
+    "slung.cli.sweep",
     "slung.cli.plot",
     "slung.cli.bench",
 )

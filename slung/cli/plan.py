@@ -19,6 +19,7 @@ from .common import (
     one_line,
     progress_printer,
 )
+from .sweep import add_cluster_arguments
 
 
 def _output_paths(out: str) -> tuple[str, str]:
@@ -95,16 +96,81 @@ def _write_plot(result: Any, mission: Any, csv_path: str) -> str:
 
 def _plan_options(mission: Any) -> Any:
     """PlanOptions from the mission's ``[planner]`` table (errors name the table)."""
-    from planner.options import PlanOptions
+    from slung.sweep.plans import plan_options
 
-    if not mission.planner_options:
-        return PlanOptions()
-    try:
-        return PlanOptions().replace(**mission.planner_options)
-    except InvalidInputError as exc:
-        raise InvalidInputError(f"{mission.name}: [planner] {one_line(exc)}") from None
-    except TypeError as exc:  # pragma: no cover - defensive
-        raise InvalidInputError(f"{mission.name}: [planner] {one_line(exc)}") from None
+    return plan_options(mission)
+
+
+def _batch_jobs(args: argparse.Namespace) -> tuple[list[dict], list[tuple[int, str, int]]]:
+    """(jobs, failures (position, label, exit code)) of ``slung plan ... --out-dir``."""
+    from slung.io.mission_toml import load_mission
+
+    jobs, failures, stems = [], [], {}
+    sources = [("example", args.example)] if args.example is not None else \
+        [("file", m) for m in args.mission]
+    for pos, (kind, src) in enumerate(sources):
+        stem = src if kind == "example" else os.path.splitext(os.path.basename(src))[0]
+        if stem in stems:
+            raise InvalidInputError(f"{src} and {stems[stem]} would both write "
+                                    f"{os.path.join(args.out_dir, stem)}.csv")
+        stems[stem] = src
+        try:
+            if kind == "example":
+                _check_example(src)
+                from slung.io.examples import load_example
+                mission = load_example(src)
+            else:
+                mission = load_mission(src)
+            _plan_options(mission)
+        except InvalidInputError as exc:
+            error(exc)
+            failures.append((pos, src, 3))
+            continue
+        jobs.append({"position": pos, "label": src, "mission": mission, "stem": stem,
+                     "method": args.method, "plot": bool(args.plot),
+                     "verify": bool(args.verify)})
+    return jobs, failures
+
+
+def _plan_batch(args: argparse.Namespace) -> int:
+    """``slung plan A.toml B.toml ... --out-dir DIR``: every mission on Dask."""
+    from slung.sweep.plans import plan_missions
+
+    out_dir = args.out_dir
+    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
+        raise InvalidInputError(f"--out-dir {out_dir} is not a directory")
+    parent = os.path.dirname(os.path.abspath(out_dir))
+    if not os.path.isdir(out_dir) and not os.path.isdir(parent):
+        raise InvalidInputError(f"--out-dir: directory {parent} does not exist")
+    jobs, failures = _batch_jobs(args)
+    if jobs:
+        os.makedirs(out_dir, exist_ok=True)
+        if not os.access(out_dir, os.W_OK):
+            raise InvalidInputError(f"--out-dir {out_dir} is not writable")
+    total = len(jobs) + len(failures)
+
+    def report(outcome: dict, written: list[str]) -> None:
+        job = jobs[outcome["index"]]
+        if outcome["verify_text"] and not args.quiet:
+            print(outcome["verify_text"])
+        if outcome["code"]:
+            error(f"{job['label']}: {outcome['error']}")
+            failures.append((job["position"], job["label"], outcome["code"]))
+        if outcome["summary"] and not args.quiet:
+            print(f"{job['mission'].name}: {outcome['summary']}"
+                  + (f"; wrote {', '.join(written)}" if written else ""), flush=True)
+
+    if jobs and not args.quiet:
+        info(f"planning {len(jobs)} mission(s) on Dask"
+             + (f" ({len(failures)} invalid)" if failures else ""))
+    plan_missions(jobs, out_dir, scheduler=args.scheduler, workers=args.workers, report=report)
+    if failures:
+        failures.sort()
+        if not args.quiet:
+            info(f"{total - len(failures)}/{total} mission(s) planned; failed: "
+                 + ", ".join(label for _, label, _ in failures))
+        return failures[0][2]
+    return EXIT_OK
 
 
 def _summary(result: Any, mission: Any, files: list[str], wall: float) -> list[str]:
@@ -157,8 +223,9 @@ class PlanCommand:
             description="Plan a trajectory for MISSION.toml (or a built-in --example) and write "
                         "it as OUT.csv with the sidecar OUT.json (shared/spec/interfaces.md).")
         src = p.add_mutually_exclusive_group()
-        src.add_argument("mission", nargs="?", metavar="MISSION.toml",
-                         help="mission file (see the spec for the format)")
+        src.add_argument("mission", nargs="*", default=[], metavar="MISSION.toml",
+                         help="mission file (see the spec for the format); several with "
+                              "--out-dir")
         src.add_argument("--example", metavar="NAME",
                          help="plan a built-in example instead (see --list-examples)")
         src.add_argument("--list-examples", action="store_true",
@@ -176,13 +243,29 @@ class PlanCommand:
         p.add_argument("--method", choices=("flat", "collocation"), default="flat",
                        help="flat: polynomial spline over the flat outputs (default, fast); "
                             "collocation: full-state direct collocation (eqs. 5-10) baseline")
+        b = p.add_argument_group(
+            "batch planning", "with --out-dir, the missions are planned in parallel on Dask "
+            "(each mission's files are written when it is done; a failure is one line and "
+            "writes nothing; exit code: the first failed mission's)")
+        b.add_argument("--out-dir", metavar="DIR",
+                       help="write DIR/<mission>.csv (+ .json, .png) for every mission")
+        add_cluster_arguments(b)
 
     @staticmethod
     def run(args: argparse.Namespace) -> int:
         if args.list_examples:
             return _print_examples()
-        if args.mission is None and args.example is None:
+        if not args.mission and args.example is None:
             raise UsageError("plan needs MISSION.toml or --example NAME")
+        if args.out_dir is not None:
+            if args.output is not None:
+                raise UsageError("-o/--output plans one mission; with --out-dir the files are "
+                                 "DIR/<mission>.csv")
+            return _plan_batch(args)
+        if len(args.mission) > 1:
+            raise UsageError("several missions need --out-dir DIR")
+        if args.scheduler is not None or args.workers is not None:
+            raise UsageError("--scheduler and --workers are for batch planning (--out-dir)")
         t0 = time.perf_counter()
         from slung.io.mission_toml import load_mission
         if args.example is not None:
@@ -191,8 +274,8 @@ class PlanCommand:
             mission = load_example(args.example)
             default_out = f"{args.example}.csv"
         else:
-            mission = load_mission(args.mission)
-            default_out = os.path.splitext(os.path.basename(args.mission))[0] + ".csv"
+            mission = load_mission(args.mission[0])
+            default_out = os.path.splitext(os.path.basename(args.mission[0]))[0] + ".csv"
         csv_path, json_path = _output_paths(args.output or default_out)
         options = _plan_options(mission)
         if args.method == "collocation":

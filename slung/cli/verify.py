@@ -14,7 +14,7 @@ import argparse
 import os
 from typing import Any
 
-__all__ = ["add_parser", "run"]
+__all__ = ["add_parser", "run", "add_tolerance_arguments", "tolerance_options"]
 
 
 def _floats3(text: str):
@@ -32,6 +32,29 @@ def _floats3(text: str):
         f"expected a distance in m or three numbers 'dx,dy,dz', got {text!r}")
 
 
+def add_tolerance_arguments(p: argparse.ArgumentParser) -> None:
+    """Tolerance and controller options shared by ``slung verify`` and ``slung sweep``."""
+    p.add_argument("--max-error", type=float, default=0.05, metavar="M",
+                   help="tolerance on the max load position error, m (default 0.05)")
+    p.add_argument("--final-error", type=float, default=None, metavar="M",
+                   help="tolerance on the final load position error, m (default: none)")
+    p.add_argument("--settle-time", type=float, default=0.0, metavar="S",
+                   help="apply --max-error only after this time, s (default 0)")
+    p.add_argument("--dt", type=float, default=1e-3, metavar="S",
+                   help="simulation step, s (default 0.001)")
+    p.add_argument("--derivatives", default="computed",
+                   help="command derivatives: computed (default), nominal (paper), model")
+    p.add_argument("--no-saturation", action="store_true",
+                   help="do not clip the thrust to the sidecar's limits")
+
+
+def tolerance_options(args: argparse.Namespace) -> dict:
+    """The :class:`~slung.verify.VerifyOptions` fields of :func:`add_tolerance_arguments`."""
+    return {"max_error": args.max_error, "final_error": args.final_error,
+            "settle_time": args.settle_time, "dt": args.dt, "saturate": not args.no_saturation,
+            "derivatives": args.derivatives}
+
+
 def add_parser(subparsers: Any) -> None:
     """Register ``slung verify``."""
     p = subparsers.add_parser(
@@ -47,24 +70,18 @@ def add_parser(subparsers: Any) -> None:
                         "(e.g. 0.2)")
     p.add_argument("--cable-length-error", type=float, default=0.0, metavar="FRAC",
                    help="simulated cable length is (1 + FRAC) l")
+    p.add_argument("--inertia-error", type=float, default=0.0, metavar="FRAC",
+                   help="simulated quadrotor inertia is (1 + FRAC) J_Q")
     p.add_argument("--position-offset", type=_floats3, default=0.0, metavar="M",
                    help="initial load position offset: a distance in m (random direction, "
                         "--seed) or 'dx,dy,dz'")
     p.add_argument("--attitude-offset-deg", type=float, default=0.0, metavar="DEG",
                    help="initial attitude offset about a random axis (--seed), deg")
     p.add_argument("--seed", type=int, default=0, help="seed of the random directions")
-    p.add_argument("--max-error", type=float, default=0.05, metavar="M",
-                   help="tolerance on the max load position error, m (default 0.05)")
-    p.add_argument("--final-error", type=float, default=None, metavar="M",
-                   help="tolerance on the final load position error, m (default: none)")
-    p.add_argument("--settle-time", type=float, default=0.0, metavar="S",
-                   help="apply --max-error only after this time, s (default 0)")
-    p.add_argument("--dt", type=float, default=1e-3, metavar="S",
-                   help="simulation step, s (default 0.001)")
-    p.add_argument("--derivatives", default="computed",
-                   help="command derivatives: computed (default), nominal (paper), model")
-    p.add_argument("--no-saturation", action="store_true",
-                   help="do not clip the thrust to the sidecar's limits")
+    add_tolerance_arguments(p)
+    p.add_argument("--jit", action="store_true",
+                   help="compile the simulator's step functions to C (same result to "
+                        "round-off, faster; cached on disk)")
     p.add_argument("--plot", metavar="PREFIX",
                    help="write PREFIX_errors.png and PREFIX_paths.png")
     p.set_defaults(_verify_command=True)
@@ -91,11 +108,10 @@ def run(args: argparse.Namespace) -> int:
 
     opts = VerifyOptions(load_mass_error=args.load_mass_error,
                          cable_length_error=args.cable_length_error,
+                         inertia_error=args.inertia_error,
                          position_offset=args.position_offset,
                          attitude_offset_deg=args.attitude_offset_deg, seed=args.seed,
-                         max_error=args.max_error, final_error=args.final_error,
-                         settle_time=args.settle_time, dt=args.dt,
-                         saturate=not args.no_saturation, derivatives=args.derivatives)
+                         jit=args.jit, **tolerance_options(args))
     if args.plot:
         d = os.path.dirname(os.path.abspath(args.plot))
         if not os.path.isdir(d) or not os.access(d, os.W_OK):

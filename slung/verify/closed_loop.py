@@ -27,7 +27,7 @@ from .options import VerifyOptions
 from .report import VERIFY_STATUSES, VerificationReport
 
 __all__ = ["VerifyOptions", "VerificationReport", "verify", "verify_file", "verify_result",
-           "initial_state", "VERIFY_STATUSES"]
+           "load_flight_file", "initial_state", "VERIFY_STATUSES"]
 
 
 
@@ -129,7 +129,7 @@ class _Extended:
 
 def verify(reference, params: VehicleParams, options: VerifyOptions | None = None, *,
            limits=None, planned_samples: Mapping | None = None,
-           controller_gains: Mapping | None = None) -> VerificationReport:
+           controller_gains: Mapping | None = None, monitor: bool = True) -> VerificationReport:
     """Fly ``reference`` in closed loop and check the tracking against tolerances.
 
     Parameters
@@ -147,6 +147,11 @@ def verify(reference, params: VehicleParams, options: VerifyOptions | None = Non
         default (they agree for a planner's exact CSV).
     controller_gains : mapping, optional
         Keyword arguments for :class:`~controllers.hybrid.HybridController` (gain objects).
+    monitor : bool, optional
+        Evaluate the controller's monitor along the flight (default). ``False`` skips it
+        (about half the cost of a flight, used by ``slung sweep``): the monitor metrics
+        (``Psi_*``, ``saturation_time``) are NaN and :attr:`VerificationReport.monitor` is
+        empty; the status, message and load-error metrics are the same.
 
     Returns
     -------
@@ -179,10 +184,11 @@ def verify(reference, params: VehicleParams, options: VerifyOptions | None = Non
                               thrust_max=lim[1] if lim else math.inf)
     ctrl = HybridController(params, ref, options=copts, **dict(controller_gains or {}))
     plant = params.replace(load_mass=params.load_mass * (1.0 + options.load_mass_error),
-                           cable_length=params.cable_length * (1.0 + options.cable_length_error))
+                           cable_length=params.cable_length * (1.0 + options.cable_length_error),
+                           inertia=np.asarray(params.inertia) * (1.0 + options.inertia_error))
     x0 = initial_state(reference, params, position_offset=options.position_offset,
                        attitude_offset_deg=options.attitude_offset_deg, seed=options.seed)
-    sim = simulate(plant, x0, "taut", ctrl, t_final, dt=options.dt)
+    sim = simulate(plant, x0, "taut", ctrl, t_final, dt=options.dt, jit=options.jit)
     t = np.asarray(sim.t)
     if planned_samples is not None:
         tp = np.asarray(planned_samples["t"], dtype=float)
@@ -192,7 +198,11 @@ def verify(reference, params: VehicleParams, options: VerifyOptions | None = Non
         xd = FlatnessMap(params).at(ref, t)["xL"]
     err = np.linalg.norm(sim.x_L - xd, axis=1)
     taut = sim.taut.astype(float)
-    mon = ctrl.monitor(t, sim.full, taut)
+    if monitor:
+        mon = ctrl.monitor(t, sim.full, taut)
+    else:
+        nan = np.full(t.size, np.nan)
+        mon = {"Psi_R": nan, "Psi_q": nan, "f_cmd": nan}
     finite = np.isfinite(err)
     w = np.diff(t)                    # sample i holds over [t_i, t_{i+1})
     w = np.append(w, 0.0)
@@ -201,6 +211,7 @@ def verify(reference, params: VehicleParams, options: VerifyOptions | None = Non
     sat_mask = np.zeros(t.size, bool)
     if lim is not None:
         sat_mask = (f_cmd < lim[0]) | (f_cmd > lim[1])
+    sat_time = float(np.sum(w[sat_mask])) if monitor else float("nan")
     settled = t >= options.settle_time - 1e-12
     e_fin = np.where(finite, err, np.inf)
 
@@ -222,7 +233,7 @@ def verify(reference, params: VehicleParams, options: VerifyOptions | None = Non
         "min_tension": float(np.min(sim.tension)),
         "peak_thrust": _mx(sim.inputs[:, 0]),
         "slack_time": float(np.sum(w[~mask_t])),
-        "saturation_time": float(np.sum(w[sat_mask])),
+        "saturation_time": sat_time,
         "events": len(sim.events),
     }
     wall = float(sim.stats.get("wall_time", float("nan")))
@@ -246,7 +257,8 @@ def verify(reference, params: VehicleParams, options: VerifyOptions | None = Non
                f"{options.max_error * 1e3:g} mm over {t_final:.3f} s")
     return VerificationReport(success=status == "passed", status=status, message=msg,
                               stats=stats, metrics=metrics, simulation=sim, t=t,
-                              load_error=err, reference_xL=xd, monitor=mon, options=options)
+                              load_error=err, reference_xL=xd,
+                              monitor=mon if monitor else {}, options=options)
 
 
 def _trajectory_from_sidecar(sidecar: Mapping, path: str):
@@ -258,6 +270,26 @@ def _trajectory_from_sidecar(sidecar: Mapping, path: str):
             f"{path}: the sidecar has no 'trajectory' entry; verification needs the exact "
             "trajectory written by 'slung plan'")
     return FlatTrajectory.from_dict(entry)
+
+
+def load_flight_file(csv_path) -> dict:
+    """What :func:`verify_file` flies for a trajectory file: keyword arguments of :func:`verify`.
+
+    Returns ``{"reference", "params", "limits", "planned_samples"}``: the trajectory rebuilt
+    exactly from the sidecar's ``"trajectory"`` entry (or the C^6 fit of the CSV rows, see
+    :func:`verify_file`), the sidecar's vehicle and limits, and the CSV samples. Load it once
+    to fly the same file many times (``slung sweep``):
+    ``verify(**load_flight_file(path), options=opts)`` is ``verify_file(path, opts)``.
+    """
+    from slung.io.trajectory_files import read_trajectory_files
+
+    tf = read_trajectory_files(csv_path)
+    if isinstance(tf.sidecar, Mapping) and tf.sidecar.get("trajectory") is None:
+        traj = _trajectory_from_samples(tf.samples, str(csv_path))
+    else:
+        traj = _trajectory_from_sidecar(tf.sidecar, str(csv_path))
+    return {"reference": traj, "params": tf.vehicle, "limits": tf.sidecar.get("limits"),
+            "planned_samples": tf.samples}
 
 
 def verify_file(csv_path, options: VerifyOptions | None = None) -> VerificationReport:
@@ -273,15 +305,7 @@ def verify_file(csv_path, options: VerifyOptions | None = None) -> VerificationR
     TrajectoryFileError
         Missing or malformed files, or a CSV that no C^6 spline fits.
     """
-    from slung.io.trajectory_files import read_trajectory_files
-
-    tf = read_trajectory_files(csv_path)
-    if isinstance(tf.sidecar, Mapping) and tf.sidecar.get("trajectory") is None:
-        traj = _trajectory_from_samples(tf.samples, str(csv_path))
-    else:
-        traj = _trajectory_from_sidecar(tf.sidecar, str(csv_path))
-    return verify(traj, tf.vehicle, options, limits=tf.sidecar.get("limits"),
-                  planned_samples=tf.samples)
+    return verify(options=options, **load_flight_file(csv_path))
 
 
 def verify_result(plan_result, options: VerifyOptions | None = None) -> VerificationReport:

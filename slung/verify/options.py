@@ -45,6 +45,9 @@ class VerifyOptions:
         ``1.2 m_L`` while the controller uses ``m_L``.
     cable_length_error : float
         Fractional error of the simulated cable length, in (-1, 1).
+    inertia_error : float
+        Fractional error of the simulated quadrotor inertia, > -1: 0.1 flies ``1.1 J_Q``
+        while the controller uses ``J_Q``.
     position_offset : float or 3-sequence
         Initial load position offset, m. A number is a distance along a random direction
         (``seed``); a 3-vector is used as is.
@@ -67,10 +70,15 @@ class VerifyOptions:
         Command-derivative choice of the controller (see :class:`ControllerOptions`).
     extra_time : float
         Keep flying after the reference's end (holding its final value), s (>= 0).
+    jit : bool
+        Compile the simulator's fused step functions to C (``simulate(..., jit=True)``):
+        same results to round-off, several times faster steps once compiled (cached on
+        disk); without a C compiler the casadi virtual machine is used.
     """
 
     load_mass_error: float = 0.0
     cable_length_error: float = 0.0
+    inertia_error: float = 0.0
     position_offset: Any = 0.0
     attitude_offset_deg: float = 0.0
     seed: int = 0
@@ -81,6 +89,7 @@ class VerifyOptions:
     saturate: bool = True
     derivatives: str = "computed"
     extra_time: float = 0.0
+    jit: bool = False
 
     def __post_init__(self):
         set_ = object.__setattr__
@@ -88,6 +97,8 @@ class VerifyOptions:
                                            lo_open=True))
         set_(self, "cable_length_error", _num("cable_length_error", self.cable_length_error,
                                               lo=-1.0, hi=1.0, lo_open=True))
+        set_(self, "inertia_error", _num("inertia_error", self.inertia_error, lo=-1.0,
+                                         lo_open=True))
         po = self.position_offset
         if np.ndim(po) == 0:
             set_(self, "position_offset", _num("position_offset", po, lo=0.0))
@@ -118,6 +129,8 @@ class VerifyOptions:
             raise InvalidInputError(f"VerifyOptions.derivatives must be one of "
                                     f"{', '.join(DERIVATIVE_MODES)}, got {self.derivatives!r}")
         set_(self, "extra_time", _num("extra_time", self.extra_time, lo=0.0))
+        if not isinstance(self.jit, bool):
+            raise InvalidInputError(f"VerifyOptions.jit must be True or False, got {self.jit!r}")
 
     def replace(self, **changes) -> "VerifyOptions":
         """A validated copy with some fields changed."""

@@ -13,6 +13,10 @@ __all__ = ["VerificationReport", "VERIFY_STATUSES"]
 VERIFY_STATUSES = ("passed", "failed", "simulation_failed")
 
 
+def _pct(fraction: float) -> str:
+    return f"{fraction * 100:+.4g}%"
+
+
 def _fmt_offset(po) -> str:
     if isinstance(po, tuple):
         return "(" + ", ".join(f"{v:g}" for v in po) + ") m"
@@ -82,12 +86,13 @@ class VerificationReport:
         o = self.options
         lines = [
             f"verification {self.status.upper()}: {self.message}",
-            f"  perturbations  load mass {o.load_mass_error:+.0%}, cable length "
-            f"{o.cable_length_error:+.0%}, position offset {_fmt_offset(o.position_offset)}, "
+            f"  perturbations  load mass {_pct(o.load_mass_error)}, cable length "
+            f"{_pct(o.cable_length_error)}, inertia {_pct(o.inertia_error)}, position offset "
+            f"{_fmt_offset(o.position_offset)}, "
             f"attitude offset {o.attitude_offset_deg:g} deg (seed {o.seed})",
             f"  controller     hybrid (Prop. 3 taut / Lee 2010 slack), derivatives "
             f"{o.derivatives}, thrust saturation {'on' if o.saturate else 'off'}, "
-            f"dt {o.dt * 1e3:g} ms",
+            f"dt {o.dt * 1e3:g} ms" + (", compiled simulator (jit)" if o.jit else ""),
             f"  load error     max {m['load_error_max'] * 1e3:.3f} mm, rms "
             f"{m['load_error_rms'] * 1e3:.3f} mm, final {m['load_error_final'] * 1e3:.3f} mm "
             f"(tolerance max {o.max_error * 1e3:g} mm after {o.settle_time:g} s"
