@@ -27,7 +27,7 @@ from .options import VerifyOptions
 from .report import VERIFY_STATUSES, VerificationReport
 
 __all__ = ["VerifyOptions", "VerificationReport", "verify", "verify_file", "verify_result",
-           "initial_state", "VERIFY_STATUSES"]
+           "load_flight_file", "initial_state", "VERIFY_STATUSES"]
 
 
 
@@ -138,7 +138,8 @@ class _Extended:
 
 def verify(reference, params: VehicleParams, options: VerifyOptions | None = None, *,
            limits=None, planned_samples: Mapping | None = None,
-           controller_gains: Mapping | None = None, rotors=None) -> VerificationReport:
+           controller_gains: Mapping | None = None, rotors=None,
+           monitor: bool = True) -> VerificationReport:
     """Fly ``reference`` in closed loop and check the tracking against tolerances.
 
     Parameters
@@ -160,6 +161,11 @@ def verify(reference, params: VehicleParams, options: VerifyOptions | None = Non
     rotors : RotorModel, optional
         MuJoCo engine: fly four rotor actuators through the inverse mixer (clipped to the rotor
         range, clipped time counted as saturated) instead of thrust + moment actuators.
+    monitor : bool, optional
+        Evaluate the controller's monitor along the flight (default). ``False`` skips it
+        (about half the cost of a flight, used by ``slung sweep``): the monitor metrics
+        (``Psi_*``, ``saturation_time``) are NaN and :attr:`VerificationReport.monitor` is
+        empty; the status, message and load-error metrics are the same.
 
     Returns
     -------
@@ -172,7 +178,7 @@ def verify(reference, params: VehicleParams, options: VerifyOptions | None = Non
         EngineUnavailableError` when ``engine="mujoco"`` and mujoco cannot be imported.
     """
     flight = _prepare(reference, params, options, limits, controller_gains)
-    return _fly(flight, options or VerifyOptions(), planned_samples, rotors)
+    return _fly(flight, options or VerifyOptions(), planned_samples, rotors, monitor)
 
 
 class _Flight:
@@ -208,14 +214,16 @@ def _prepare(reference, params, options, limits, controller_gains) -> _Flight:
 
         ctrl = RotorAllocated(ctrl, params.rotors, *rotor_range)
     plant = params.replace(load_mass=params.load_mass * (1.0 + options.load_mass_error),
-                           cable_length=params.cable_length * (1.0 + options.cable_length_error))
+                           cable_length=params.cable_length * (1.0 + options.cable_length_error),
+                           inertia=np.asarray(params.inertia) * (1.0 + options.inertia_error))
     x0 = initial_state(reference, params, position_offset=options.position_offset,
                        attitude_offset_deg=options.attitude_offset_deg, seed=options.seed)
     return _Flight(params=params, ref=ref, lim=lim, t_final=t_final, ctrl=ctrl, plant=plant,
                    x0=x0)
 
 
-def _fly(fl: _Flight, options: VerifyOptions, planned_samples, rotors) -> VerificationReport:
+def _fly(fl: _Flight, options: VerifyOptions, planned_samples, rotors,
+         monitor: bool = True) -> VerificationReport:
     """Simulate with ``options.engine`` and report (one code path for the metrics)."""
     clipped = None
     if options.engine == "mujoco":
@@ -230,11 +238,11 @@ def _fly(fl: _Flight, options: VerifyOptions, planned_samples, rotors) -> Verifi
         from dynamics.simulate import simulate
         sim = simulate(fl.plant, fl.x0, "taut", fl.ctrl, fl.t_final, dt=options.dt,
                        jit=options.jit)
-    return _report(fl, options, sim, planned_samples, clipped)
+    return _report(fl, options, sim, planned_samples, clipped, monitor)
 
 
 def _report(fl: _Flight, options: VerifyOptions, sim, planned_samples,
-            clipped=None) -> VerificationReport:
+            clipped=None, monitor: bool = True) -> VerificationReport:
     from dynamics.flatness import FlatnessMap
 
     lim, t_final, ctrl = fl.lim, fl.t_final, fl.ctrl
@@ -247,7 +255,11 @@ def _report(fl: _Flight, options: VerifyOptions, sim, planned_samples,
         xd = FlatnessMap(fl.params).at(fl.ref, t)["xL"]
     err = np.linalg.norm(sim.x_L - xd, axis=1)
     taut = sim.taut.astype(float)
-    mon = ctrl.monitor(t, sim.full, taut)
+    if monitor:
+        mon = ctrl.monitor(t, sim.full, taut)
+    else:
+        nan = np.full(t.size, np.nan)
+        mon = {"Psi_R": nan, "Psi_q": nan, "f_cmd": nan}
     finite = np.isfinite(err)
     w = np.diff(t)                    # sample i holds over [t_i, t_{i+1})
     w = np.append(w, 0.0)
@@ -258,6 +270,7 @@ def _report(fl: _Flight, options: VerifyOptions, sim, planned_samples,
     rotor_sat = ctrl.saturated(sim.inputs) if hasattr(ctrl, "saturated") else None
     if clipped is not None:           # rotor commands clipped to the rotor range (MuJoCo)
         sat_mask |= np.asarray(clipped, bool)
+    sat_time = float(np.sum(w[sat_mask])) if monitor else float("nan")
     settled = t >= options.settle_time - 1e-12
     e_fin = np.where(finite, err, np.inf)
 
@@ -279,7 +292,7 @@ def _report(fl: _Flight, options: VerifyOptions, sim, planned_samples,
         "min_tension": float(np.min(sim.tension)),
         "peak_thrust": _mx(sim.inputs[:, 0]),
         "slack_time": float(np.sum(w[~mask_t])),
-        "saturation_time": float(np.sum(w[sat_mask])),
+        "saturation_time": sat_time,
         "rotor_saturation_time": (float(np.sum(w[rotor_sat])) if rotor_sat is not None
                                   else None),
         "events": len(sim.events),
@@ -308,7 +321,8 @@ def _report(fl: _Flight, options: VerifyOptions, sim, planned_samples,
                f"{options.max_error * 1e3:g} mm over {t_final:.3f} s")
     return VerificationReport(success=status == "passed", status=status, message=msg,
                               stats=stats, metrics=metrics, simulation=sim, t=t,
-                              load_error=err, reference_xL=xd, monitor=mon, options=options)
+                              load_error=err, reference_xL=xd,
+                              monitor=mon if monitor else {}, options=options)
 
 
 def _trajectory_from_sidecar(sidecar: Mapping, path: str):
@@ -342,6 +356,20 @@ def sidecar_rotors(sidecar: Mapping):
     from .mujoco_model import rotor_model_from
 
     return rotor_model_from(sidecar.get("vehicle"), sidecar.get("limits"))
+
+
+def load_flight_file(csv_path) -> dict:
+    """What :func:`verify_file` flies for a trajectory file: keyword arguments of :func:`verify`.
+
+    Returns ``{"reference", "params", "limits", "planned_samples"}``: the trajectory rebuilt
+    exactly from the sidecar's ``"trajectory"`` entry (or the C^6 fit of the CSV rows, see
+    :func:`verify_file`), the sidecar's vehicle and limits, and the CSV samples. Load it once
+    to fly the same file many times (``slung sweep``):
+    ``verify(**load_flight_file(path), options=opts)`` is ``verify_file(path, opts)`` with
+    the builtin engine.
+    """
+    f = read_plan_file(csv_path)
+    return {k: f[k] for k in ("reference", "params", "limits", "planned_samples")}
 
 
 def verify_file(csv_path, options: VerifyOptions | None = None) -> VerificationReport:

@@ -116,6 +116,9 @@ class VerifyOptions:
         ``1.2 m_L`` while the controller uses ``m_L``.
     cable_length_error : float
         Fractional error of the simulated cable length, in (-1, 1).
+    inertia_error : float
+        Fractional error of the simulated quadrotor inertia, > -1: 0.1 flies ``1.1 J_Q``
+        while the controller uses ``J_Q``.
     position_offset : float or 3-sequence
         Initial load position offset, m. A number is a distance along a random direction
         (``seed``); a 3-vector is used as is.
@@ -153,6 +156,7 @@ class VerifyOptions:
 
     load_mass_error: float = 0.0
     cable_length_error: float = 0.0
+    inertia_error: float = 0.0
     position_offset: Any = 0.0
     attitude_offset_deg: float = 0.0
     seed: int = 0
@@ -173,6 +177,8 @@ class VerifyOptions:
                                            lo_open=True))
         set_(self, "cable_length_error", _num("cable_length_error", self.cable_length_error,
                                               lo=-1.0, hi=1.0, lo_open=True))
+        set_(self, "inertia_error", _num("inertia_error", self.inertia_error, lo=-1.0,
+                                         lo_open=True))
         po = self.position_offset
         if np.ndim(po) == 0:
             set_(self, "position_offset", _num("position_offset", po, lo=0.0))
