@@ -158,7 +158,9 @@ def test_engines_agree_on_a_planned_example(comparison):
     assert abs(m.metrics["load_error_max"] - b.metrics["load_error_max"]) < AGREE_TOL
     assert set(m.metrics) == set(b.metrics)
     assert m.metrics["slack_time"] == 0 and m.metrics["saturation_time"] == 0
-    assert m.metrics["min_tension"] == pytest.approx(b.metrics["min_tension"], abs=0.01)
+    # 0.02 N: the plan rides the rotor limits, where the MuJoCo cable's stretch (a spring of
+    # ~1.8e4 N/m) shows in the tension transients (measured 0.015 N on rest_to_rest)
+    assert m.metrics["min_tension"] == pytest.approx(b.metrics["min_tension"], abs=0.02)
     assert m.metrics["peak_thrust"] == pytest.approx(b.metrics["peak_thrust"], abs=0.05)
     assert m.stats["engine"] == "mujoco" and "MuJoCo" in m.to_text()
     assert np.array_equal(m.t, b.t)                               # same 1 kHz grid
@@ -205,7 +207,8 @@ def test_rotor_actuators_fly_through_the_inverse_mixer():
 def test_cli_mujoco_and_both(planned, capsys):
     rc, out, err = run(["verify", planned, "--engine", "mujoco"], capsys)
     assert rc == 0, err
-    assert "verification PASSED" in out and "MuJoCo" in out and "thrust + 3 moment" in out
+    # the built-in examples carry the reference rotors: four rotor actuators
+    assert "verification PASSED" in out and "MuJoCo" in out and "4 rotors (x" in out
     rc, out, err = run(["verify", planned, "--engine", "both", "--cable-solref", "0.002,1"],
                        capsys)
     assert rc == 0, err

@@ -101,7 +101,8 @@ def test_cli_verify(planned, tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "load_mass_error" in err
     # without the exact trajectory the rows are fitted (tests/test_verify_fit.py); rows
-    # that no C^6 spline with constant yaw fits cannot be verified: invalid input, one line
+    # that no C^6 spline fits (here a yaw jumping 0.5 rad every row) cannot be verified:
+    # invalid input, one line
     side = json.loads(csv.with_suffix(".json").read_text())
     del side["trajectory"]
     csv.with_suffix(".json").write_text(json.dumps(side))
@@ -110,7 +111,7 @@ def test_cli_verify(planned, tmp_path, capsys):
     rows = [lines[0]]
     for i, line in enumerate(lines[1:]):
         cells = line.split(",")
-        cells[col] = repr(1e-3 * i)
+        cells[col] = repr(0.5 * (i % 2))
         rows.append(",".join(cells))
     csv.write_text("\n".join(rows) + "\n")
     assert main(["verify", str(csv)]) == 3

@@ -94,14 +94,23 @@ class RotorModel:
         object.__setattr__(self, "thrust_max", hi)
 
     @property
+    def geometry(self):
+        """The rotor geometry as the planner and the controllers see it (one mixer for all:
+        :class:`dynamics.rotors.RotorModel`)."""
+        from dynamics.rotors import RotorModel as Geometry
+
+        return Geometry(arm_length=self.arm_length, layout=self.layout,
+                        torque_coefficient=self.torque_coefficient)
+
+    @property
     def angles(self) -> np.ndarray:
         """``theta_i`` (rad), i = 1..4."""
-        return np.deg2rad(ROTOR_LAYOUTS[self.layout] + 90.0 * np.arange(4))
+        return self.geometry.angles
 
     @property
     def spin(self) -> np.ndarray:
-        """``s_i``: +1 for odd i, -1 for even i."""
-        return np.array([1.0, -1.0, 1.0, -1.0])
+        """``s_i``: +1 for odd i, -1 for even i (the sign of the drag torque row of A)."""
+        return np.sign(self.geometry.mixer[3])
 
     @property
     def positions(self) -> np.ndarray:
@@ -110,14 +119,12 @@ class RotorModel:
         return self.arm_length * np.column_stack([np.cos(th), np.sin(th), np.zeros(4)])
 
     def mixer(self) -> np.ndarray:
-        """``A`` (4x4): ``(f, M) = A (f_1..f_4)``."""
-        d, th = self.arm_length, self.angles
-        return np.vstack([np.ones(4), d * np.sin(th), -d * np.cos(th),
-                          self.spin * self.torque_coefficient])
+        """``A`` (4x4): ``(f, M) = A (f_1..f_4)`` (:attr:`dynamics.rotors.RotorModel.mixer`)."""
+        return self.geometry.mixer
 
     def inverse_mixer(self) -> np.ndarray:
         """``A^-1``: rotor thrusts from a planned or commanded ``(f, M)``."""
-        return np.linalg.inv(self.mixer())
+        return self.geometry.mixer_inverse
 
 
 def rotor_model_from(vehicle: Any, limits: Any = None) -> RotorModel | None:
