@@ -201,8 +201,8 @@ class FlatTrajectory:
             if yaw_miss > YAW_FIT_TOLERANCE:
                 raise TrajectoryFileError(
                     f"cannot rebuild the yaw from the CSV: a C^6 spline fit misses it by "
-                    f"{yaw_miss:.3g} rad (> {YAW_FIT_TOLERANCE:g} rad); the sidecar needs the exact "
-                    "'trajectory' entry written by 'slung plan'")
+                    f"{yaw_miss:.3g} rad (> {YAW_FIT_TOLERANCE:g} rad); the sidecar needs the "
+                    "exact 'trajectory' entry written by 'slung plan'")
         traj = cls(duration=T, degree=degree, knots=knots, control_points=P,
                    yaw_breaks=np.array([0.0, 1.0]), yaw_values=np.array([psi[0], psi[-1]]),
                    yaw_control_points=yaw_c)
