@@ -19,7 +19,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 #: PNG files each notebook writes into $SLUNG_NB_OUT.
 EXPECTED_FIGURES = {
     "01_flatness_fig3.ipynb": ("fig3_paths.png", "fig3_peaks.png", "fig3_time_series.png"),
-    "02_planning.ipynb": ("planning_missions.png", "planning_dashboard.png",
+    "02_planning.ipynb": ("planning_missions.png", "planning_dashboard.png", "planning_rotors.png",
                           "planning_min_vs_fixed.png", "planning_thrust_sweep.png"),
     "03_control.ipynb": ("control_fig4_snapshots.png", "control_fig5_fig6_errors.png",
                          "control_flip_derivatives.png", "control_verify_aggressive.png",
@@ -288,6 +288,42 @@ detail = "obstacle" if "obstacle" in results else names[0]
 res = results[detail]
 fig = plotting.plan_figure(res.samples(), res.sidecar(), obstacles=missions[detail].obstacles)
 show(fig, "planning_dashboard.png", dpi=80)
+"""),
+    md(r"""
+## The rotors under the plan
+
+Every built-in mission carries the reference vehicle's rotor model (arm 0.17 m, "x" layout,
+drag-torque coefficient 0.016 m, 0.125..3 N per rotor; spec "Rotor model").  The planner reads
+each rotor's thrust off the planned $(f, M)$ through the inverse mixer,
+$f_i = A^{-1}(f, M)_i$ (`dynamics.rotors`), and keeps it inside the reserved range at every
+constraint sample and at the dense check; the CSV carries `rotor_1..rotor_4`.  Below: the four
+rotor thrusts of the detailed plan against the rotor limits (dashed) and the reserved bounds
+(dotted), and the yaw moment against what the rotors can make at mid-range thrust.
+"""),
+    code("""
+import numpy as np
+from matplotlib.figure import Figure
+
+s = res.samples()
+lim = missions[detail].limits
+rot = missions[detail].vehicle.rotors
+fig = Figure(figsize=(9, 4.5))
+ax1, ax2 = fig.subplots(1, 2)
+for i in range(1, 5):
+    ax1.plot(s["t"], s[f"rotor_{i}"], label=f"rotor {i}")
+for v, ls in ((lim.rotor_thrust_min, "--"), (lim.rotor_thrust_max, "--"),
+              (lim.rotor_lower, ":"), (lim.rotor_upper, ":")):
+    ax1.axhline(v, color="crimson", ls=ls, lw=1)
+ax1.set_xlabel("t (s)"); ax1.set_ylabel("rotor thrust (N)"); ax1.legend(fontsize="small")
+auth = rot.max_moments(lim.rotor_lower, lim.rotor_upper)[2]
+ax2.plot(s["t"], s["M"][:, 2], color="k", label="$M_z$")
+ax2.axhline(auth, color="crimson", ls=":"); ax2.axhline(-auth, color="crimson", ls=":")
+ax2.set_xlabel("t (s)"); ax2.set_ylabel("yaw moment (N m)"); ax2.legend(fontsize="small")
+fi = np.column_stack([s[f"rotor_{i}"] for i in range(1, 5)])
+print(f"rotor thrusts {fi.min():.3f} .. {fi.max():.3f} N, reserved range "
+      f"{lim.rotor_lower:.3f} .. {lim.rotor_upper:.3f} N; |M_z| <= {np.abs(s['M'][:, 2]).max():.3g} N m")
+assert fi.min() >= lim.rotor_lower - 1e-3 and fi.max() <= lim.rotor_upper + 1e-3
+show(fig, "planning_rotors.png", dpi=80)
 """),
     md(r"""
 ## Minimum time against a fixed, longer duration

@@ -53,7 +53,8 @@ def normalize_limits(limits: Any) -> dict:
     if is_dataclass(limits):
         d = {k: getattr(limits, k) for k in ("thrust_min", "thrust_max", "tension_min",
                                              "control_reserve", "max_body_rate", "max_tilt_deg",
-                                             "max_cable_angle_deg", "max_load_speed")
+                                             "max_cable_angle_deg", "max_load_speed",
+                                             "rotor_thrust_min", "rotor_thrust_max")
              if getattr(limits, k, None) is not None}
     elif isinstance(limits, Mapping):
         d = {k: v for k, v in limits.items() if v is not None}
@@ -65,6 +66,12 @@ def normalize_limits(limits: Any) -> dict:
         span = float(d["thrust_max"]) - float(d["thrust_min"])
         d.setdefault("thrust_lower", float(d["thrust_min"]) + r * span)
         d.setdefault("thrust_upper", float(d["thrust_max"]) - r * span)
+    if "rotor_thrust_max" in d:
+        r = float(d.get("control_reserve", 0.1))
+        lo = float(d.get("rotor_thrust_min", 0.0))
+        span = float(d["rotor_thrust_max"]) - lo
+        d.setdefault("rotor_lower", lo + r * span)
+        d.setdefault("rotor_upper", float(d["rotor_thrust_max"]) - r * span)
     return d
 
 
@@ -281,6 +288,14 @@ def _draw_time_series(axs: Sequence, samples: Mapping, limits: dict) -> None:
     _hline(a, limits.get("thrust_min"), LIMIT_COLOR, "--", None)
     _hline(a, limits.get("thrust_upper"), RESERVE_COLOR, ":", "reserved bounds")
     _hline(a, limits.get("thrust_lower"), RESERVE_COLOR, ":", None)
+    if "rotor_1" in samples:          # rotor model: each rotor's thrust A^-1 (f, M)
+        for i in range(1, 5):
+            a.plot(t, np.asarray(samples[f"rotor_{i}"], dtype=float), lw=0.8, alpha=0.8,
+                   label="rotors $f_1..f_4$" if i == 1 else None)
+        _hline(a, limits.get("rotor_thrust_max"), LIMIT_COLOR, "-.", "rotor min/max")
+        _hline(a, limits.get("rotor_thrust_min"), LIMIT_COLOR, "-.", None)
+        _hline(a, limits.get("rotor_upper"), RESERVE_COLOR, "-.", "rotor reserved")
+        _hline(a, limits.get("rotor_lower"), RESERVE_COLOR, "-.", None)
     a.set_ylabel("thrust (N)")
     a = axs[1]
     a.plot(t, s["tension"], color=LOAD_COLOR, label="tension $T$")
