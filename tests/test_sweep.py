@@ -295,6 +295,17 @@ def test_sweep_on_an_existing_scheduler(plan_csv, dask_cluster, tmp_path):
     assert s["scheduler"] == dask_cluster and s["workers"] == 1 and s["passed"] == 4
 
 
+def test_sweep_in_mujoco_on_an_existing_scheduler(plan_csv, dask_cluster, tmp_path):
+    """``--engine mujoco``: every flight in MuJoCo (four rotor actuators: the example has the
+    reference rotor model); the reproduce command names the engine."""
+    js = tmp_path / "mj.json"
+    r = _run(["sweep", plan_csv, "--samples", "2", "--load-mass-error", "0.02",
+              "--engine", "mujoco", "--scheduler", dask_cluster, "--json", js, "--worst", "1"])
+    assert r.returncode == 0, r.stderr
+    assert "sweep PASSED: 2/2" in r.stdout and "--engine=mujoco" in r.stdout
+    assert json.loads(js.read_text())["summary"]["passed"] == 2
+
+
 def test_batch_planning_on_an_existing_scheduler(plan_csv, dask_cluster, tmp_path):
     text = (REPO / "slung/io/missions/rest_to_rest.toml").read_text()
     good, infeasible, bad = tmp_path / "hop.toml", tmp_path / "weak.toml", tmp_path / "bad.toml"

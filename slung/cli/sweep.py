@@ -114,6 +114,9 @@ def add_parser(subparsers: Any) -> None:
                    help="base seed; flight i uses SeedSequence(seed).spawn(N)[i] (default 0)")
     t = p.add_argument_group("tolerances and controller (as slung verify)")
     add_tolerance_arguments(t)
+    t.add_argument("--engine", choices=("builtin", "mujoco"), default="builtin",
+                   help="simulator of every flight: builtin (default) or mujoco (as slung "
+                        "verify --engine; four rotor actuators when the plan has a rotor model)")
     t.add_argument("--no-jit", action="store_true",
                    help="simulate with the casadi virtual machine instead of compiled C "
                         "(slower; the default compiles once per machine, cached on disk)")
@@ -153,7 +156,10 @@ def run(args: argparse.Namespace) -> int:
                            inertia_error=args.inertia_error,
                            position_offset=args.position_offset,
                            attitude_offset_deg=args.attitude_offset_deg)
-    options = dict(tolerance_options(args), jit=not args.no_jit)
+    options = dict(tolerance_options(args), jit=not args.no_jit, engine=args.engine)
+    if args.engine == "mujoco":
+        from slung.verify.mujoco_engine import load_mujoco
+        load_mujoco()           # fail fast (exit 3, one line) before starting a cluster
     progress = None if args.quiet else (lambda line: info(f"sweep: {line}"))
     result = run_sweep(args.csv, args.samples, bounds, seed=args.seed, options=options,
                        scheduler=args.scheduler, workers=args.workers,

@@ -29,7 +29,7 @@ MAX_BATCH = 25
 #: Tolerance/controller fields of VerifyOptions a sweep passes on (the rest are per flight).
 _OPTION_FLAGS = (("max_error", "--max-error"), ("final_error", "--final-error"),
                  ("settle_time", "--settle-time"), ("dt", "--dt"),
-                 ("derivatives", "--derivatives"))
+                 ("derivatives", "--derivatives"), ("engine", "--engine"))
 _FLIGHT_FLAGS = (("load_mass_error", "--load-mass-error"),
                  ("cable_length_error", "--cable-length-error"),
                  ("inertia_error", "--inertia-error"),

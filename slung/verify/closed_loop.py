@@ -361,7 +361,8 @@ def sidecar_rotors(sidecar: Mapping):
 def load_flight_file(csv_path) -> dict:
     """What :func:`verify_file` flies for a trajectory file: keyword arguments of :func:`verify`.
 
-    Returns ``{"reference", "params", "limits", "planned_samples"}``: the trajectory rebuilt
+    Returns ``{"reference", "params", "limits", "planned_samples", "rotors"}``: the trajectory
+    rebuilt
     exactly from the sidecar's ``"trajectory"`` entry (or the C^6 fit of the CSV rows, see
     :func:`verify_file`), the sidecar's vehicle and limits, and the CSV samples. Load it once
     to fly the same file many times (``slung sweep``):
@@ -369,7 +370,9 @@ def load_flight_file(csv_path) -> dict:
     the builtin engine.
     """
     f = read_plan_file(csv_path)
-    return {k: f[k] for k in ("reference", "params", "limits", "planned_samples")}
+    out = {k: f[k] for k in ("reference", "params", "limits", "planned_samples")}
+    out["rotors"] = sidecar_rotors(f["sidecar"])     # used by the MuJoCo engine only
+    return out
 
 
 def verify_file(csv_path, options: VerifyOptions | None = None) -> VerificationReport:
