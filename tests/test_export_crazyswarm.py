@@ -34,11 +34,9 @@ def run(argv, capsys):
 
 
 @pytest.fixture(scope="module")
-def plan(tmp_path_factory):
+def plan(tmp_path_factory, example_plan):
     """The aggressive example, planned once: (csv path, TrajectoryFile, FlatTrajectory)."""
-    d = tmp_path_factory.mktemp("plan")
-    csv = d / "aggressive.csv"
-    assert cli.main(["plan", "--example", "aggressive", "-o", str(csv), "-q"]) == 0
+    csv = example_plan("aggressive", tmp_path_factory.mktemp("plan"))
     tf = read_trajectory_files(csv)
     return csv, tf, FlatTrajectory.from_dict(tf.sidecar["trajectory"])
 

@@ -51,10 +51,8 @@ def run(argv, capsys):
 
 
 @pytest.fixture(scope="module")
-def planned(tmp_path_factory):
-    out = tmp_path_factory.mktemp("mujoco") / "rest_to_rest.csv"
-    assert cli.main(["plan", "--example", "rest_to_rest", "-o", str(out), "--quiet"]) == 0
-    return out
+def planned(tmp_path_factory, example_plan):
+    return example_plan("rest_to_rest", tmp_path_factory.mktemp("mujoco"))
 
 
 @pytest.fixture(scope="module")

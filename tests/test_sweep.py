@@ -55,10 +55,8 @@ def _error_lines(err: str) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def plan_csv(tmp_path_factory):
-    d = tmp_path_factory.mktemp("sweep")
-    assert cli.main(["plan", "--example", "rest_to_rest", "-o", str(d / "rr.csv"), "-q"]) == 0
-    return d / "rr.csv"
+def plan_csv(tmp_path_factory, example_plan):
+    return example_plan("rest_to_rest", tmp_path_factory.mktemp("sweep"), "rr")
 
 
 def _sweep(plan_csv, name, *argv):

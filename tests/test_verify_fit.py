@@ -11,10 +11,8 @@ from slung.io.trajectory_files import read_trajectory_files
 
 
 @pytest.fixture(scope="module")
-def flat_csv(tmp_path_factory):
-    d = tmp_path_factory.mktemp("fit")
-    assert main(["plan", "--example", "rest_to_rest", "-o", str(d / "r.csv"), "--quiet"]) == 0
-    return d / "r.csv"
+def flat_csv(tmp_path_factory, example_plan):
+    return example_plan("rest_to_rest", tmp_path_factory.mktemp("fit"), "r")
 
 
 def test_fit_reproduces_an_exact_spline(flat_csv):
