@@ -7,6 +7,8 @@ pyarrow + pandas) are not importable; the error paths run everywhere.
 from __future__ import annotations
 
 import json
+import os
+import subprocess
 import sys
 
 import numpy as np
@@ -238,3 +240,25 @@ def test_formats_registry():
     assert {"mcap", "parquet"} <= set(export_cmd.FORMATS)
     for fmt in ("mcap", "parquet"):
         assert callable(export_cmd._writer(fmt))
+
+
+def test_mcap_opens_in_rerun(plan_csv, tmp_path, capsys):
+    """rerun (rerun-sdk's ``rerun`` CLI, checked with 0.46) reads the MCAP: its structural and
+    timeline check passes and it converts the file to a recording (.rrd) with the Foxglove
+    decoders."""
+    pytest.importorskip("rerun")
+    exe = os.path.join(os.path.dirname(sys.executable), "rerun")
+    if not os.path.exists(exe):
+        pytest.skip("rerun CLI not installed next to the interpreter")
+    src = tmp_path / "plan.mcap"
+    assert run(["export", plan_csv[0], "--format", "mcap", "-o", src], capsys)[0] == 0
+    chk = subprocess.run([exe, "mcap", "check", str(src)], capture_output=True, text=True,
+                         timeout=120)
+    assert chk.returncode == 0, chk.stderr
+    for topic in ("/tf", "/scene", "/plot/thrust", "/plot/tension"):
+        assert "ok" in chk.stdout and topic in chk.stdout
+    rrd = tmp_path / "plan.rrd"
+    conv = subprocess.run([exe, "mcap", "convert", str(src), "-o", str(rrd)],
+                          capture_output=True, text=True, timeout=120)
+    assert conv.returncode == 0, conv.stderr
+    assert rrd.stat().st_size > 10_000
