@@ -168,9 +168,20 @@ def jit_cache_dir() -> str:
     return d
 
 
+def _opt_flag() -> str:
+    """gcc optimisation flag of the JIT (``$SLUNG_JIT_OPT``, default ``-O0``).
+
+    ``-O0`` compiles the default geometric law in ~0.5 s and runs it ~95x real time at 1 kHz;
+    ``-O1`` takes ~3 s and runs ~165x (measured on the aggressive example): worth it for many
+    flights of one law (``slung sweep`` sets it), not for a single verification.
+    """
+    flag = os.environ.get("SLUNG_JIT_OPT", "-O0")
+    return flag if flag in ("-O0", "-O1", "-O2", "-Os") else "-O0"
+
+
 def _jit_compile(funcs: dict):
-    """Compile the fused functions to C with gcc (``-O0``: for casadi's straight-line code it runs
-    as fast as ``-O1`` here and compiles ~7x faster), cached on disk by the hash of the source.
+    """Compile the fused functions to C with gcc (:func:`_opt_flag`), cached on disk by the
+    hash of the source and the flag.
 
     Returns ``(functions, note)``; on any failure the virtual-machine functions are returned
     unchanged and ``note`` says why.
@@ -186,7 +197,7 @@ def _jit_compile(funcs: dict):
                 cg.add(f)
                 names.append(f.name())
         src = cg.dump()
-        digest = hashlib.sha256((src + cc).encode()).hexdigest()[:24]
+        digest = hashlib.sha256((src + cc + _opt_flag()).encode()).hexdigest()[:24]
         d = jit_cache_dir()
         os.makedirs(d, exist_ok=True)
         lib = os.path.join(d, f"slung_fused_{digest}.so")
@@ -198,7 +209,7 @@ def _jit_compile(funcs: dict):
                 with open(c_file, "w") as fh:
                     fh.write(src)
                 tmp_lib = os.path.join(tmp, "fused.so")
-                proc = subprocess.run([cc, "-shared", "-fPIC", "-O0", c_file, "-o", tmp_lib,
+                proc = subprocess.run([cc, "-shared", "-fPIC", _opt_flag(), c_file, "-o", tmp_lib,
                                        "-lm"], capture_output=True, text=True, timeout=600)
                 if proc.returncode != 0:
                     return funcs, f"jit failed ({cc}: {proc.stderr.strip()[:200]}); using the VM"
