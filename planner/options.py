@@ -12,6 +12,9 @@ __all__ = ["PlanOptions"]
 
 _LINEAR_SOLVERS = ("mumps",)
 
+#: Allowed ``PlanOptions.yaw`` (see :mod:`planner.yaw`).
+YAW_MODES = ("profile", "min_torque")
+
 
 def validated_replace(options, changes: dict):
     """A validated copy of the options dataclass ``options`` with ``changes`` applied.
@@ -84,6 +87,11 @@ class PlanOptions:
         Clearance (m) added to every obstacle radius, default 0.05.
     duration_guess_factor : float
         The initial guess uses this multiple of the conservative duration, default 1.0.
+    yaw : {"profile", "min_torque"}
+        ``"profile"`` (default): the C^2 smoothstep through the waypoint yaws (constant when
+        none is given); ``"min_torque"``: after the load path is planned, the yaw is planned as
+        a spline for the least yaw torque under every limit (:mod:`planner.yaw`; measured on
+        waypoints_3d with rotor limits: max |M_z| 0.064 -> 0.045 N m, +4 s).
     """
 
     sample_dt: float = 0.01
@@ -104,11 +112,15 @@ class PlanOptions:
     default_tension_fraction: float = 0.1
     obstacle_margin: float = 0.05
     duration_guess_factor: float = 1.0
+    yaw: str = "profile"
 
     def __post_init__(self) -> None:
+        if self.yaw not in YAW_MODES:
+            raise InvalidInputError(f"option yaw must be one of {', '.join(YAW_MODES)}, "
+                                    f"got {self.yaw!r}")
         for f in fields(self):
             v = getattr(self, f.name)
-            if v is None:
+            if v is None or f.name == "yaw":
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise InvalidInputError(f"option {f.name} must be a number, got {v!r}")

@@ -153,3 +153,36 @@ def test_verify_reports_rotor_saturation(rotor_plan):
     assert rep.success
     assert rep.metrics["rotor_saturation_time"] == pytest.approx(0.0, abs=0.01)
     assert "rotor saturated for" in rep.to_text()
+
+
+def test_min_torque_yaw_lowers_the_yaw_moment_and_keeps_every_limit():
+    """The yaw stage (``PlanOptions(yaw="min_torque")``, :func:`planner.yaw.plan_yaw`): same
+    load path, a yaw spline with a smaller peak yaw moment than the held heading (measured
+    0.066 -> 0.054 N m on this L-shaped move), every limit still met at the dense check."""
+    import dataclasses
+
+    from planner.trajectory import FlatTrajectory
+    from planner.yaw import plan_yaw
+
+    L_MOVE = BASE.replace("position = [3.0, 0.0, 0.0]", "position = [1.5, 0.0, 0.3]\n"
+                          "[[waypoints]]\nposition = [1.5, 1.5, 0.0]")
+    m = mission_from_toml_string(L_MOVE.format(vehicle=ROTOR_VEH, limits=ROTOR_LIM))
+    prof = plan(m)
+    opts = dataclasses.replace(prof.options, yaw="min_torque")
+    traj, rep = plan_yaw(prof, opts)
+    assert traj is not None, rep
+    assert rep["status"] == "Solve_Succeeded" or rep["status"].startswith("Solved_To")
+    np.testing.assert_array_equal(traj.control_points, prof.trajectory.control_points)
+    assert min(rep["dense_check_margins"].values()) >= -PlanOptions().check_tol
+    free = dataclasses.replace(prof, trajectory=traj)
+    t = np.linspace(0.0, prof.duration, 2001)
+    mz_prof = np.abs(prof.sample(t)["M"][:, 2]).max()
+    mz_free = np.abs(free.sample(t)["M"][:, 2]).max()
+    assert mz_free < 0.9 * mz_prof
+    lim = m.limits
+    assert mz_free <= m.vehicle.rotors.max_moments(lim.rotor_lower, lim.rotor_upper)[2]
+    # the sidecar keeps the yaw spline and a reader rebuilds it exactly
+    back = FlatTrajectory.from_dict(free.sidecar()["trajectory"])
+    np.testing.assert_array_equal(back.flat_derivatives(t)[1], traj.flat_derivatives(t)[1])
+    with pytest.raises(ValueError, match="option yaw must be one of profile, min_torque"):
+        PlanOptions(yaw="free")
