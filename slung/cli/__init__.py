@@ -70,7 +70,6 @@ COMMANDS: tuple[Any, ...] = (
     "slung.cli.plot",
     "slung.cli.export",
     "slung.cli.bench",
-    "slung.cli.export",
 )
 
 
