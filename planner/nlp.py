@@ -36,6 +36,7 @@ import scipy.sparse
 
 from dynamics.flatness import N_PARAMS, flatness_function
 
+from .interrupt import StopRequest
 from .limits import n_parameters, nlp_rows, row_names
 from .spline import basis_matrix, clamped_uniform_knots, derivative_gram
 
@@ -433,52 +434,18 @@ class _SampleHessian(ca.Callback):
         return 0
 
 
-class ProgressCallback(ca.Callback):
+class ProgressCallback(StopRequest, ca.Callback):   # StopRequest: Ctrl-C (issue 14)
     """Ipopt iteration callback forwarding ``(iteration, objective, inf_pr)`` to ``target``.
 
     ``inf_pr`` is the largest violation of ``lbg <= g <= ubg`` (set ``lbg``/``ubg`` to get
     it; 0 otherwise). Shared by the flat planner and the collocation baseline.
     """
 
-    # --- interrupt (issue 14) ------------------------------------------------------------
-    # casadi turns anything raised in this callback into Ipopt's User_Requested_Stop and
-    # swallows it (measured, casadi 3.8.2), so a Ctrl-C during a solve cannot surface as an
-    # exception from here. planner.api's SIGINT handler calls request_stop() instead: the
-    # next iteration returns 1 (Ipopt stops with User_Requested_Stop) and the next time a
-    # solve sets ``target`` (solve_nlp resets it to None right after the solver returns, and
-    # sets it before the next solve) KeyboardInterrupt is raised, from Python code outside
-    # casadi, and the flag is cleared: no state outlives the interrupt.
-    _stop_requested = False     # class-level: one flag for every solver of the process
-
-    @classmethod
-    def request_stop(cls) -> None:
-        """Make every running solve stop at its next iteration (then raise, see above)."""
-        cls._stop_requested = True
-
-    @classmethod
-    def clear_stop(cls) -> bool:
-        """Clear the flag; returns whether a stop was pending."""
-        pending, cls._stop_requested = cls._stop_requested, False
-        return pending
-
-    @property
-    def target(self):
-        return self._target
-
-    @target.setter
-    def target(self, value) -> None:
-        self._target = value
-        if ProgressCallback._stop_requested:
-            self._target = None
-            ProgressCallback.clear_stop()
-            raise KeyboardInterrupt("planning interrupted")
-    # --- end interrupt ----------------------------------------------------------------------
-
     def __init__(self, n_x: int, n_g: int, name: str = "slung_progress"):
         ca.Callback.__init__(self)
         self._sizes = {"x": (n_x, 1), "f": (1, 1), "g": (n_g, 1), "lam_x": (n_x, 1),
                        "lam_g": (n_g, 1), "lam_p": (0, 1)}
-        self._target = None
+        self.target = None
         self.lbg = None
         self.ubg = None
         self.iteration = 0
@@ -500,7 +467,7 @@ class ProgressCallback(ca.Callback):
         return ca.Sparsity.dense(*self._sizes.get(ca.nlpsol_out(i), (0, 1)))
 
     def eval(self, arg):
-        if ProgressCallback._stop_requested:      # interrupt (issue 14): stop Ipopt
+        if StopRequest.requested:        # Ctrl-C (issue 14): Ipopt stops, User_Requested_Stop
             return [1]
         if self.target is not None:
             names = ca.nlpsol_out()

@@ -1,0 +1,47 @@
+"""Stopping a running Ipopt solve from a SIGINT handler (issue 14, Ctrl-C in ``plan()``).
+
+casadi turns anything raised inside Ipopt's iteration callback into the status
+User_Requested_Stop and swallows it (measured with casadi 3.8.2: a ``KeyboardInterrupt``
+raised there never reaches the caller), so Ctrl-C cannot surface from inside a solve. Instead
+:func:`planner.api.interruptible`'s handler calls :meth:`StopRequest.request`; the iteration
+callback (:class:`planner.nlp.ProgressCallback`, a :class:`StopRequest`) then returns 1 at
+the next iteration, which stops Ipopt, and the next assignment of its ``target`` -- made by
+``solve_nlp`` right after the solver returns (``target = None``) and before every solve --
+raises ``KeyboardInterrupt`` from plain Python code and clears the request: no state
+outlives the interrupt.
+"""
+
+from __future__ import annotations
+
+__all__ = ["StopRequest"]
+
+
+class StopRequest:
+    """Mixin of the Ipopt iteration callbacks: the process-wide stop request."""
+
+    #: class-level: one request for every solver of the process
+    requested = False
+
+    @classmethod
+    def request(cls) -> None:
+        """Make every running solve stop at its next iteration (then raise, see above)."""
+        StopRequest.requested = True
+
+    @classmethod
+    def clear(cls) -> bool:
+        """Clear the request; returns whether one was pending."""
+        pending, StopRequest.requested = StopRequest.requested, False
+        return pending
+
+    @property
+    def target(self):
+        """The progress callable of the running solve (None when idle)."""
+        return self.__dict__.get("_target")
+
+    @target.setter
+    def target(self, value) -> None:
+        self.__dict__["_target"] = value
+        if StopRequest.requested:
+            self.__dict__["_target"] = None
+            StopRequest.clear()
+            raise KeyboardInterrupt("planning interrupted")
