@@ -176,6 +176,27 @@ def flatness_function() -> ca.Function:
                        {"cse": True})
 
 
+#: Points per evaluation of the chunked (bounded-memory) evaluations: CSV rows, the dense
+#: check, the row check. A normal mission's CSV (up to ~40 s at 10 ms) is one chunk.
+CHUNK = 4096
+
+
+def chunk_slices(n: int, chunk: int = CHUNK, min_tail: int = 64) -> list[slice]:
+    """Consecutive slices covering ``range(n)``, each of ``chunk`` points (the last one up to
+    ``chunk + min_tail - 1``: a tail shorter than ``min_tail`` joins the previous slice).
+
+    Evaluating the flatness map (and the spline, :class:`planner.trajectory.FlatTrajectory`)
+    slice by slice gives the same floats as one evaluation of all points (measured on every
+    column for slices of 7 points and more; a single point can differ in the last bit of the
+    rotor columns: a different BLAS kernel for a 1-row product), hence the tail rule.
+    """
+    n, chunk = int(n), max(int(chunk), 1)
+    starts = list(range(0, n, chunk)) or [0]
+    if len(starts) > 1 and n - starts[-1] < min_tail:
+        starts.pop()
+    return [slice(a, b) for a, b in zip(starts, starts[1:] + [n])]
+
+
 @lru_cache(maxsize=64)
 def _mapped(n: int) -> ca.Function:
     return flatness_function().map(n, "serial")
@@ -281,6 +302,13 @@ class FlatnessMap:
         """:meth:`quadrotor_jet` along a flat reference at times ``t``."""
         t = np.atleast_1d(np.asarray(t, dtype=float))
         return self.quadrotor_jet(*reference.flat_derivatives(t))
+
+    def at_chunks(self, reference, t, chunk: int = CHUNK):
+        """:meth:`at` on consecutive slices of ``t`` (:func:`chunk_slices`): yields one dict
+        per slice, so memory is bounded by the chunk, not by ``len(t)``."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        for sl in chunk_slices(t.size, chunk):
+            yield self.at(reference, t[sl])
 
     def at(self, reference, t) -> dict:
         """Evaluate along a flat reference (``reference.flat_derivatives(t)``) at times ``t``."""

@@ -15,7 +15,7 @@ import threading
 from typing import Iterator
 
 from . import solve as _solve
-from .nlp import ProgressCallback
+from .interrupt import StopRequest
 from .options import PlanOptions
 from .result import PlanResult
 from .trajectory import FlatTrajectory
@@ -30,8 +30,32 @@ def plan(mission, options: PlanOptions | None = None, *, progress=None) -> PlanR
     iteration (:func:`interruptible`), also from inside a solve, where casadi would otherwise
     swallow it; the solver cache stays valid, so a later ``plan()`` works as usual.
     """
+    _check_grid_size(mission, options)
     with interruptible():
         return _solve.plan(mission, options, progress=progress)
+
+
+def _check_grid_size(mission, options) -> None:
+    """Refuse, before solving, a fixed duration whose CSV (``sample_dt``) or dense check
+    (``dense_dt``) grid would be unreasonably large (:func:`sample_grid_error`); the solve
+    itself does not grow with the duration (its samples follow the spline's knot spans)."""
+    from dynamics.errors import InvalidInputError
+
+    from .result_base import sample_grid_error
+
+    try:
+        opts = options
+        if opts is None:
+            extra = dict(getattr(mission, "planner_options", None) or {})
+            opts = PlanOptions().replace(**extra) if extra else PlanOptions()
+        obj = mission.objective
+        T = obj.duration if obj.mode == "fixed_time" else mission.waypoints[-1].time
+        T, sample_dt, dense_dt = float(T), float(opts.sample_dt), float(opts.dense_dt)
+    except (AttributeError, IndexError, TypeError, ValueError, InvalidInputError):
+        return          # not a fixed duration, or invalid input that plan() reports itself
+    msg = sample_grid_error(T, sample_dt, dense_dt) if T > 0 else None
+    if msg:
+        raise InvalidInputError(f"{getattr(mission, 'name', 'mission')}: {msg}")
 
 
 def _inside_casadi(frame) -> bool:
@@ -51,19 +75,19 @@ def interruptible() -> Iterator[None]:
     Outside casadi the handler raises :class:`KeyboardInterrupt` at once (the default
     behaviour). Inside a casadi call (Ipopt's iteration or Hessian callbacks, the only
     Python code that runs during a solve) an exception would be swallowed, so the handler
-    only asks the iteration callback to stop Ipopt (:meth:`ProgressCallback.request_stop`:
+    only asks the iteration callback to stop Ipopt (:class:`planner.interrupt.StopRequest`:
     status User_Requested_Stop at the next iteration); the interrupt is raised as soon as
     the solver returns. Not installed when SIGINT is ignored (``nohup``, background jobs) or
     outside the main thread (Ctrl-C then only reaches the solver after it returns).
     """
     def handler(signum, frame):
         if _inside_casadi(frame):
-            ProgressCallback.request_stop()
+            StopRequest.request()
             return
-        ProgressCallback.clear_stop()
+        StopRequest.clear()
         raise KeyboardInterrupt
 
-    ProgressCallback.clear_stop()          # nothing stale from an earlier call
+    StopRequest.clear()          # nothing stale from an earlier call
     previous = None
     if threading.current_thread() is threading.main_thread():
         current = signal.getsignal(signal.SIGINT)
@@ -74,11 +98,11 @@ def interruptible() -> Iterator[None]:
     except BaseException:
         # a stopped solve may have ended in a SolverError (or the solver returned before
         # the stop surfaced): the interrupt wins
-        if ProgressCallback.clear_stop():
+        if StopRequest.clear():
             raise KeyboardInterrupt from None
         raise
     finally:
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
-    if ProgressCallback.clear_stop():
+    if StopRequest.clear():
         raise KeyboardInterrupt

@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ResolvedLimits", "resolve_limits", "segment_distance", "check_samples"]
+__all__ = ["ResolvedLimits", "resolve_limits", "segment_distance", "check_samples",
+           "dense_check"]
 
 
 @dataclass(frozen=True)
@@ -129,6 +130,39 @@ def check_samples(samples: dict, lim: ResolvedLimits) -> dict:
         i = int(np.argmin(m))
         out[name] = (float(m[i]), float(t[i]))
     return out
+
+
+class _FastReference:
+    """A FlatTrajectory seen through its de Boor evaluation (FlatReference protocol)."""
+
+    def __init__(self, traj):
+        self.duration = traj.duration
+        self.flat_derivatives = traj.flat_derivatives_fast
+
+
+#: Points per chunk of :func:`dense_check` (memory ~ 5 kB per point).
+DENSE_CHUNK = 8192
+
+
+def dense_check(fmap, traj, lim: ResolvedLimits, dt: float, chunk: int = DENSE_CHUNK) -> dict:
+    """:func:`check_samples` on the uniform grid of step <= ``dt`` over the whole duration.
+
+    Evaluated chunk by chunk (bounded memory at any duration: a 3600 s plan at 2 ms is
+    1.8 million points) through the flatness map ``fmap``; margins as :func:`check_samples`,
+    the worst over all chunks.
+    """
+    from dynamics.flatness import chunk_slices
+
+    T = traj.duration
+    n = max(int(math.ceil(T / dt)), 2)
+    t = np.linspace(0.0, T, n + 1)
+    ref = _FastReference(traj)
+    worst: dict = {}
+    for sl in chunk_slices(t.size, chunk):
+        for name, v in check_samples(fmap.at(ref, t[sl]), lim).items():
+            if name not in worst or v[0] < worst[name][0]:
+                worst[name] = v
+    return worst
 
 
 def worst_of(margins: dict) -> dict:

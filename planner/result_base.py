@@ -13,10 +13,42 @@ import math
 
 import numpy as np
 
-__all__ = ["PlanResultBase", "SUCCESS_STATUSES"]
+__all__ = ["PlanResultBase", "SUCCESS_STATUSES", "MAX_SAMPLES", "MAX_DENSE_POINTS",
+           "sample_grid_error"]
 
 #: Ipopt statuses a returned plan may carry.
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+#: Most rows of the sample grid (the CSV): 2 million rows are ~2.4 GB of CSV text, 5.5 h at
+#: the default 10 ms step. Beyond it the user has to ask for a coarser ``sample_dt``.
+MAX_SAMPLES = 2_000_000
+#: Most points of the planner's dense check (at ~7 us each: about 3 min).
+MAX_DENSE_POINTS = 25_000_000
+
+
+def _suggest(duration: float, limit: int, options: tuple) -> str:
+    for dt in options:
+        if duration / dt + 1 <= limit:
+            return f"{dt:g}"
+    return f"{options[-1]:g}"
+
+
+def sample_grid_error(duration: float, sample_dt: float, dense_dt: float | None = None):
+    """One line refusing a ``duration`` whose sample grid (CSV rows) or dense check grid is
+    unreasonably large (:data:`MAX_SAMPLES`, :data:`MAX_DENSE_POINTS`), else ``None``."""
+    rows = max(int(math.ceil(duration / sample_dt - 1e-9)), 1) + 1
+    parts = []
+    if rows > MAX_SAMPLES:
+        parts.append(f"{duration:g} s at sample_dt {sample_dt:g} s gives {rows:,} CSV rows "
+                     f"(at most {MAX_SAMPLES:,}): set a coarser [planner] sample_dt "
+                     f"(PlanOptions.sample_dt), e.g. "
+                     f"{_suggest(duration, MAX_SAMPLES, (0.02, 0.05, 0.1, 0.2, 0.5, 1.0))} s")
+    if dense_dt is not None:
+        pts = int(math.ceil(duration / dense_dt)) + 1
+        if pts > MAX_DENSE_POINTS:
+            parts.append(f"the dense check at dense_dt {dense_dt:g} s needs {pts:,} points (at "
+                         f"most {MAX_DENSE_POINTS:,}): set [planner] dense_dt up to 0.01 s")
+    return "; ".join(parts) or None
 
 
 class PlanResultBase:
@@ -49,8 +81,23 @@ class PlanResultBase:
         return np.linspace(0.0, self.duration, n + 1)
 
     def samples(self, dt: float | None = None) -> dict:
-        """:meth:`sample` on the uniform grid ``t = 0..duration`` (step <= ``dt``)."""
-        return self.sample(self.sample_times(dt))
+        """:meth:`sample` on the uniform grid ``t = 0..duration`` (step <= ``dt``).
+
+        Evaluated chunk by chunk (:meth:`iter_samples`; the same floats as one evaluation),
+        so the memory is that of the result, not of the evaluation's temporaries.
+        """
+        parts = list(self.iter_samples(dt))
+        if len(parts) == 1:
+            return parts[0]
+        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+    def iter_samples(self, dt: float | None = None, chunk: int | None = None):
+        """:meth:`samples` as consecutive chunks of rows (dicts), for streaming writers."""
+        from dynamics.flatness import CHUNK, chunk_slices
+
+        t = self.sample_times(dt)
+        for sl in chunk_slices(t.size, CHUNK if chunk is None else chunk):
+            yield self.sample(t[sl])
 
     def enforced_limits(self) -> dict:
         """Every limit the plan satisfies (SI; angles in degrees), defaults included.

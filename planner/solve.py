@@ -25,7 +25,7 @@ import numpy as np
 from dynamics.errors import InfeasibleError, InvalidInputError, MissionError, SolverError
 from dynamics.flatness import FlatnessMap, params_vector
 
-from .constraints import ResolvedLimits, check_samples, resolve_limits, worst_of
+from .constraints import ResolvedLimits, check_samples, dense_check, resolve_limits, worst_of
 from .limits import active_rows, row_parameters
 from .nlp import N_XD, NLPInput, Structure, get_solver, solve_nlp
 from .options import PlanOptions
@@ -368,11 +368,8 @@ def _nlp_input(prob: _Problem, sv, P, T0, tau_wp, mode, fixed_s: bool, gram):
 
 
 def _dense_check(prob: _Problem, traj: FlatTrajectory):
-    T = traj.duration
-    n = max(int(math.ceil(T / prob.opts.dense_dt)), 2)
-    t = np.linspace(0.0, T, n + 1)
-    smp = prob.fmap.at(traj, t)
-    return check_samples(smp, prob.lim)
+    # issue 14: chunked (bounded memory at any duration), planner.constraints.dense_check
+    return dense_check(prob.fmap, traj, prob.lim, prob.opts.dense_dt)
 
 
 def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):

@@ -108,6 +108,30 @@ class FlatTrajectory:
         Y = Y * (T ** -np.arange(3.0))[None, :]
         return X, Y
 
+    def flat_derivatives_fast(self, t) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`flat_derivatives` by de Boor's algorithm (``scipy.interpolate.BSpline``).
+
+        Equal to :meth:`flat_derivatives` to rounding (~1e-15 relative) and ~10x faster on
+        long grids (it touches ``degree + 1`` basis functions per point, not all of them);
+        for checks (the dense check) -- the files are written with :meth:`flat_derivatives`.
+        """
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        T = self.duration
+        tau = np.clip(t / T, 0.0, 1.0)
+        splines = self.__dict__.get("_fast_splines")
+        if splines is None:
+            from scipy.interpolate import BSpline
+
+            base = BSpline(self.knots, self.control_points, self.degree, extrapolate=True)
+            splines = [base] + [base.derivative(k) for k in range(1, 7)]
+            object.__setattr__(self, "_fast_splines", splines)
+        X = np.empty((tau.size, 3, 7))
+        for k, spl in enumerate(splines):
+            X[:, :, k] = spl(tau) * T ** -float(k)
+        Y = yaw_profile(self.yaw_breaks, self.yaw_values, tau)
+        Y = Y * (T ** -np.arange(3.0))[None, :]
+        return X, Y
+
     def sample(self, t, params) -> dict:
         """Every flatness-map output at times ``t`` for vehicle ``params`` (VehicleParams).
 

@@ -110,26 +110,33 @@ def _plan_options(mission: Any) -> Any:
 def _summary(result: Any, mission: Any, files: list[str], wall: float) -> list[str]:
     import numpy as np
 
-    s = result.samples()
+    # extremes chunk by chunk: a long mission's samples are not held in memory
+    n, f_lo, f_hi, ten_lo, r_lo, r_hi, rotors = 0, np.inf, -np.inf, np.inf, np.inf, -np.inf, False
+    for s in result.iter_samples():
+        f = np.asarray(s["f"])
+        n += f.size
+        f_lo, f_hi = min(f_lo, f.min()), max(f_hi, f.max())
+        ten_lo = min(ten_lo, np.asarray(s["tension"]).min())
+        if "rotor_1" in s:
+            rotors = True
+            fi = np.column_stack([np.asarray(s[f"rotor_{i}"]) for i in range(1, 5)])
+            r_lo, r_hi = min(r_lo, fi.min()), max(r_hi, fi.max())
     side = result.sidecar()
     solver = side.get("solver", {}) if isinstance(side, dict) else {}
     lim = mission.limits
-    f = np.asarray(s["f"])
-    ten = np.asarray(s["tension"])
     lines = [
         f"mission      {mission.name} ({mission.objective.mode})",
-        f"duration     {float(result.duration):.4f} s ({len(f)} samples)",
-        f"thrust       {f.min():.4g} .. {f.max():.4g} N (limits {lim.thrust_min:g} .. "
+        f"duration     {float(result.duration):.4f} s ({n} samples)",
+        f"thrust       {f_lo:.4g} .. {f_hi:.4g} N (limits {lim.thrust_min:g} .. "
         f"{lim.thrust_max:g} N; planned bounds {lim.thrust_lower:.4g} .. "
         f"{lim.thrust_upper:.4g} N)",
-        f"min tension  {ten.min():.4g} N (limit {lim.tension_min:g} N)",
+        f"min tension  {ten_lo:.4g} N (limit {lim.tension_min:g} N)",
     ]
-    if "rotor_1" in s:
-        fi = np.column_stack([np.asarray(s[f"rotor_{i}"]) for i in range(1, 5)])
+    if rotors:
         rng = (f" (limits {lim.rotor_thrust_min:g} .. {lim.rotor_thrust_max:g} N; planned "
                f"bounds {lim.rotor_lower:.4g} .. {lim.rotor_upper:.4g} N)"
                if lim.has_rotor_limits else " (not limited)")
-        lines.append(f"rotors       {fi.min():.4g} .. {fi.max():.4g} N{rng}")
+        lines.append(f"rotors       {r_lo:.4g} .. {r_hi:.4g} N{rng}")
     it = solver.get("iterations")
     st = solver.get("solve_time_s")
     status = solver.get("status", "")

@@ -242,6 +242,17 @@ def _check_sidecar(sidecar: Any, where: str) -> tuple[float, VehicleParams]:
     return float(duration), vehicle
 
 
+def _namers(columns: Mapping[str, int] | None, offset: int = 0):
+    def col(name: str) -> str:
+        return f"column {name!r}" + (f" (column {columns[name]})" if columns else "")
+
+    def row(i: int) -> str:
+        i += offset
+        return f"row {i + 2}" if columns else f"sample {i}"  # header is row 1
+
+    return col, row
+
+
 def _check_samples(s: Mapping[str, np.ndarray], duration: float, vehicle: VehicleParams,
                    where: str, columns: Mapping[str, int] | None = None) -> None:
     """Finite values, uniform t from 0 to ``duration``, unit q, rotation R, x_Q = x_L - l q.
@@ -249,12 +260,15 @@ def _check_samples(s: Mapping[str, np.ndarray], duration: float, vehicle: Vehicl
     ``columns`` maps a column name to its 1-based CSV column (for messages), when
     checking a file.
     """
-    def col(name: str) -> str:
-        return f"column {name!r}" + (f" (column {columns[name]})" if columns else "")
+    _check_finite(s, where, columns)
+    _check_times(s["t"], duration, where, columns)
+    _check_rows(s, vehicle, where, columns)
 
-    def row(i: int) -> str:
-        return f"row {i + 2}" if columns else f"sample {i}"  # header is row 1
 
+def _check_finite(s: Mapping[str, np.ndarray], where: str,
+                  columns: Mapping[str, int] | None = None, offset: int = 0) -> None:
+    """Every spec column finite (``offset``: index of the first sample, for messages)."""
+    col, row = _namers(columns, offset)
     for key, kind in SPEC_FIELDS:
         a = s[key]
         bad = ~np.isfinite(a)
@@ -264,7 +278,12 @@ def _check_samples(s: Mapping[str, np.ndarray], duration: float, vehicle: Vehicl
                 int(idx[1]) if kind == "v" else 3 * int(idx[1]) + int(idx[2]))]
             raise TrajectoryFileError(f"{where}: {row(int(idx[0]))} {col(name)} is not finite "
                                       f"({float(a[tuple(idx)])!r})")
-    t = s["t"]
+
+
+def _check_times(t: np.ndarray, duration: float, where: str,
+                 columns: Mapping[str, int] | None = None) -> None:
+    """``t`` (all rows) uniform from 0 to ``duration``."""
+    _, row = _namers(columns)
     n = t.shape[0]
     if n < 2:
         raise TrajectoryFileError(f"{where}: needs at least 2 samples, got {n}")
@@ -281,11 +300,17 @@ def _check_samples(s: Mapping[str, np.ndarray], duration: float, vehicle: Vehicl
     tol = TIME_REL_TOL * step + TIME_ABS_TOL * scale
     if np.any(dev > tol):
         i = int(np.argmax(dev)) + 1
-        raise TrajectoryFileError(f"{where}: time step is not uniform at {row(i)} "
-                                  f"(step {float(dt[i - 1])!r}, mean step {step!r})")
+        raise TrajectoryFileError(f"{where}: time step is not uniform at {row(i)} (column 't': "
+                                  f"step {float(dt[i - 1])!r}, mean step {step!r})")
     if abs(float(t[-1]) - duration) > TIME_ABS_TOL * scale + TIME_REL_TOL * step:
         raise TrajectoryFileError(f"{where}: last t = {float(t[-1])!r} does not match the sidecar "
                                   f"duration {duration!r}")
+
+
+def _check_rows(s: Mapping[str, np.ndarray], vehicle: VehicleParams, where: str,
+                columns: Mapping[str, int] | None = None, offset: int = 0) -> None:
+    """Row by row: unit q, rotation R, x_Q = x_L - l q (``offset`` as :func:`_check_finite`)."""
+    _, row = _namers(columns, offset)
     qn = np.linalg.norm(s["q"], axis=1)
     bad = np.abs(qn - 1.0) > UNIT_TOL
     if bad.any():
@@ -327,12 +352,18 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"sidecar value of type {type(obj).__name__} is not JSON serialisable")
 
 
-def _csv_text(layout: list[tuple[str, str, np.ndarray]]) -> str:
-    header = [c for key, kind, _ in layout for c in _columns_of(key, kind)]
+def _header_of(layout: list[tuple[str, str, np.ndarray]]) -> list[str]:
+    return [c for key, kind, _ in layout for c in _columns_of(key, kind)]
+
+
+def _csv_text(layout: list[tuple[str, str, np.ndarray]], header: bool = True) -> str:
+    """The CSV text of ``layout``'s rows (with the header line unless ``header=False``:
+    the chunks after the first of a streamed file)."""
     n = layout[0][2].shape[0]
     block = np.concatenate([a.reshape(n, -1) for _, _, a in layout], axis=1)
     buf = io.StringIO()
-    buf.write(",".join(header) + "\n")
+    if header:
+        buf.write(",".join(_header_of(layout)) + "\n")
     rep = float.__repr__
     for r in block.tolist():
         buf.write(",".join(map(rep, r)))
