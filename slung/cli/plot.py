@@ -59,6 +59,19 @@ def _read(csv_path: str):
     return read_trajectory_files(csv_path)
 
 
+def _warn_rows(traj) -> None:
+    """One warning line on stderr when the CSV rows differ from the sidecar's exact spline
+    (:func:`slung.io.row_check.check_rows`); the file is plotted as it is."""
+    import sys
+
+    from slung.io.row_check import RowMismatchError, check_rows
+
+    try:
+        check_rows(traj)
+    except RowMismatchError as exc:
+        print("slung: warning: " + " ".join(str(exc).split()), file=sys.stderr)
+
+
 def _check_output(path: str, suffixes: tuple[str, ...]) -> str:
     from dynamics.errors import InvalidInputError
 
@@ -101,6 +114,7 @@ def plot_file(csv_path: str, output: str | None = None, *, dpi: int = 120,
     if snapshots < 0:
         raise InvalidInputError(f"--snapshots must be >= 0, got {snapshots}")
     traj = _read(csv_path)
+    _warn_rows(traj)
     fig = plan_figure(traj.samples, traj.sidecar, n_vehicles=snapshots)
     fd, tmp = tempfile.mkstemp(prefix=".slung-", suffix=".png",
                                dir=os.path.dirname(os.path.abspath(out)))

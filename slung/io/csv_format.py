@@ -96,6 +96,9 @@ class TrajectoryFile:
     samples: dict
     sidecar: dict
     path: str
+    #: rows compared with the sidecar's exact spline (``read_trajectory_files(check_rows=
+    #: True)``): True passed, False no spline to compare with, None not asked
+    rows_checked: bool | None = None
 
     @property
     def duration(self) -> float:

@@ -394,8 +394,14 @@ def _reject_constant(name: str) -> Any:
     raise ValueError(f"{name} is not allowed")
 
 
-def read_trajectory_files(csv_path: str | os.PathLike) -> TrajectoryFile:
+def read_trajectory_files(csv_path: str | os.PathLike, *,
+                          check_rows: bool = False) -> TrajectoryFile:
     """Read and validate ``OUT.csv`` and its sidecar ``OUT.json``.
+
+    With ``check_rows=True`` every row is also compared with the sidecar's exact spline
+    (:func:`slung.io.row_check.check_rows`: a mismatch raises
+    :class:`~slung.io.row_check.RowMismatchError`, naming row, column and difference);
+    ``rows_checked`` of the result is False when the sidecar has no spline (collocation).
 
     Raises
     ------
@@ -408,4 +414,11 @@ def read_trajectory_files(csv_path: str | os.PathLike) -> TrajectoryFile:
         or a sidecar duration that differs from the last ``t``.
     """
     p = os.fspath(csv_path)
-    return _read_pair(p, sidecar_path(p))
+    tf = _read_pair(p, sidecar_path(p))
+    if not check_rows:
+        return tf
+    import dataclasses
+
+    from .row_check import check_rows as _check_rows_against_spline
+
+    return dataclasses.replace(tf, rows_checked=_check_rows_against_spline(tf))

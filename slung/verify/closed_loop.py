@@ -49,8 +49,9 @@ def _trajectory_from_samples(samples: Mapping, path: str):
         raise TrajectoryFileError(
             f"{path}: no exact 'trajectory' in the sidecar and a C^6 spline fit of the CSV misses "
             f"x_L by {misfit * 1e3:.3g} mm (> {FIT_TOLERANCE * 1e3:g} mm); cannot verify it")
-    print(f"slung: note: {path} has no exact spline; verifying against a C^6 least-squares fit "
-          f"of its rows (max misfit {misfit * 1e3:.3g} mm)", file=sys.stderr)
+    print(f"slung: note: {path} has no exact spline (its rows are not checked against one); "
+          f"verifying against a C^6 least-squares fit of its rows (max misfit "
+          f"{misfit * 1e3:.3g} mm)", file=sys.stderr)
     return traj
 
 
@@ -320,12 +321,17 @@ def _trajectory_from_sidecar(sidecar: Mapping, path: str):
     return FlatTrajectory.from_dict(entry)
 
 
-def read_plan_file(csv_path) -> dict:
+def read_plan_file(csv_path, check_rows: bool = True) -> dict:
     """The inputs of :func:`verify` for a trajectory file: ``reference``, ``params``,
-    ``limits``, ``planned_samples`` and the ``sidecar`` (see :func:`verify_file`)."""
+    ``limits``, ``planned_samples`` and the ``sidecar`` (see :func:`verify_file`).
+
+    ``check_rows``: compare every CSV row with the sidecar's exact spline first
+    (:func:`slung.io.row_check.check_rows`; a mismatch is a ``TrajectoryFileError``); a
+    sidecar without a spline is not compared (the fit's note on stderr says so).
+    """
     from slung.io.trajectory_files import read_trajectory_files
 
-    tf = read_trajectory_files(csv_path)
+    tf = read_trajectory_files(csv_path, check_rows=check_rows)
     if isinstance(tf.sidecar, Mapping) and tf.sidecar.get("trajectory") is None:
         traj = _trajectory_from_samples(tf.samples, str(csv_path))
     else:
@@ -342,7 +348,8 @@ def sidecar_rotors(sidecar: Mapping):
     return rotor_model_from(sidecar.get("vehicle"), sidecar.get("limits"))
 
 
-def verify_file(csv_path, options: VerifyOptions | None = None) -> VerificationReport:
+def verify_file(csv_path, options: VerifyOptions | None = None, *,
+                check_rows: bool = True) -> VerificationReport:
     """Verify a trajectory file ``OUT.csv`` (+ ``OUT.json`` sidecar).
 
     The trajectory is rebuilt exactly from the sidecar's ``"trajectory"`` entry; without one
@@ -350,13 +357,16 @@ def verify_file(csv_path, options: VerifyOptions | None = None) -> VerificationR
     least-squares fit of the CSV rows (:meth:`FlatTrajectory.fit_samples`, misfit at most
     :data:`FIT_TOLERANCE`, printed on stderr). The vehicle and limits come from the sidecar;
     with ``options.engine = "mujoco"`` so does the rotor model, when the sidecar has one.
+    Before flying, every CSV row is compared with the exact spline (``check_rows``, see
+    :func:`read_plan_file`): the file must be the plan that is flown.
 
     Raises
     ------
     TrajectoryFileError
-        Missing or malformed files, or a CSV that no C^6 spline fits.
+        Missing or malformed files, CSV rows that differ from the sidecar's spline
+        (:class:`slung.io.row_check.RowMismatchError`), or a CSV that no C^6 spline fits.
     """
-    f = read_plan_file(csv_path)
+    f = read_plan_file(csv_path, check_rows)
     mujoco = options is not None and getattr(options, "engine", None) == "mujoco"
     return verify(f["reference"], f["params"], options, limits=f["limits"],
                   planned_samples=f["planned_samples"],

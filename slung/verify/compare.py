@@ -123,9 +123,11 @@ def compare_engines(reference, params, options: VerifyOptions | None = None, *, 
                             load_path_time=d["time"], quad_path_max=d["quad_max"])
 
 
-def compare_file(csv_path, options: VerifyOptions | None = None) -> EngineComparison:
-    """:func:`compare_engines` for a trajectory file (as :func:`~slung.verify.verify_file`)."""
-    f = read_plan_file(csv_path)
+def compare_file(csv_path, options: VerifyOptions | None = None, *,
+                 check_rows: bool = True) -> EngineComparison:
+    """:func:`compare_engines` for a trajectory file (as :func:`~slung.verify.verify_file`,
+    rows checked against the sidecar's spline first)."""
+    f = read_plan_file(csv_path, check_rows)
     return compare_engines(f["reference"], f["params"], options, limits=f["limits"],
                            planned_samples=f["planned_samples"],
                            rotors=sidecar_rotors(f["sidecar"]))
