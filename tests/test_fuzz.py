@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import random
+import re
 
 import numpy as np
 import pytest
@@ -118,6 +119,31 @@ def _check_invalid(exc: BaseException, cls=InvalidInputError) -> None:
     assert "\n" not in str(exc) and str(exc)
 
 
+# Every mission error names WHERE the problem is, not only what kind it is: a field path
+# (``limits.thrust_max``, ``waypoints[1].position``, a table ``[vehicle]``), an unknown key,
+# or, for TOML syntax errors, the line and column (or the end of the document).
+_SECTIONS = r"(?:vehicle|limits|objective|planner|waypoints|obstacles|name)"
+_PATH = _SECTIONS + r"(?:\[\d+\])?(?:\.[A-Za-z_]\w*)*"
+_MISSION_WHERE = re.compile(
+    r"^(?:invalid TOML: .* \(at (?:line \d+, column \d+|end of document)\)$"
+    r"|unknown key [^\s;]+[;( ]"
+    rf"|(?:missing required key )?{_PATH}(?:[ :;(]|$)"
+    rf"|\[{_PATH}\] )")
+_PATH_TOKEN = re.compile(rf"(?<![\w.\[]){_PATH}")
+
+
+def _check_names_field(msg: str, mutated=None) -> None:
+    """``msg`` (without the source prefix) starts by naming the field; with ``mutated``
+    (the paths a fuzz case changed) it names one of them or one of their tables."""
+    assert _MISSION_WHERE.match(msg), f"error does not name the field: {msg!r}"
+    if mutated is None or msg.startswith("unknown key "):
+        return
+    tokens = _PATH_TOKEN.findall(msg)
+    ok = any(tok == m or tok.startswith((m + ".", m + "[")) or m.startswith((tok + ".", tok + "["))
+             for tok in tokens for m in mutated)
+    assert ok, f"error names {tokens}, the case changed {sorted(mutated)}: {msg!r}"
+
+
 def test_valid_base_files_parse():
     m = mission_from_toml_string(VALID_TOML)
     assert len(m.waypoints) == 3 and m.planner_options == {"sample_dt": 0.01}
@@ -134,6 +160,7 @@ def test_fuzz_mission_mutations():
         except MissionError as exc:
             _check_invalid(exc, MissionError)
             assert str(exc).startswith("fuzz.toml: ")
+            _check_names_field(str(exc)[len("fuzz.toml: "):])
             outcomes["error"] += 1
     # the mutations must exercise both paths, mostly the error one
     assert outcomes["error"] > N_CASES // 2 and outcomes["ok"] > 0, outcomes
@@ -157,6 +184,9 @@ def test_fuzz_mission_random_bytes(tmp_path):
             load_mission(path)
         except MissionError as exc:
             _check_invalid(exc, MissionError)
+            msg = str(exc).split(": ", 1)[1]
+            if not msg.startswith(("mission file is not UTF-8", "mission file is empty")):
+                _check_names_field(msg)
 
 
 def _random_value(rng: random.Random, depth: int = 0):
@@ -177,28 +207,50 @@ def test_fuzz_mission_from_dict_structures():
     rng = random.Random(11)
     for _ in range(N_CASES):
         d = json.loads(json.dumps(base))
+        mutated = set()          # the paths changed, as the errors spell them
         for _ in range(rng.randint(1, 3)):
             section = rng.choice(list(d))
             target = d[section]
+            where = section
             if isinstance(target, list):
+                items = target
                 target = rng.choice(target) if target and rng.random() < 0.8 else d
                 if target is d:
                     d[section] = _random_value(rng)
+                    mutated.add(section)
                     continue
+                where = f"{section}[{next(i for i, it in enumerate(items) if it is target)}]"
             if isinstance(target, dict) and target:
                 key = rng.choice(list(target) + ["extra"])
                 target[key] = _random_value(rng)
+                mutated.add(f"{where}.{key}")
             else:
                 d[section] = _random_value(rng)
+                mutated.add(section)
         try:
             mission_from_dict(d)
         except MissionError as exc:
             _check_invalid(exc, MissionError)
+            _check_names_field(str(exc), mutated)
 
 
 # ---------------------------------------------------------------------------
 # CSV / JSON
 # ---------------------------------------------------------------------------
+
+# Every CSV/sidecar error names where: a row, a column, a sidecar key, a position (line and
+# column, byte), or it is about the file as a whole (the listed cases).
+_CSV_WHERE = re.compile(
+    r"\brow \d+\b|column '[^']+'|header column \d+|\bline \d+\b|\bbyte \d+\b"
+    r"|^t (?:must|is) |^last t = |^sidecar (?:is missing the key '[\w.]+'|[a-z_]+(?:\.[a-z_]+)*"
+    r" (?:must|is)|'[a-z_]+' must)|^sidecar must be a JSON object"
+    r"|^trajectory CSV (?:is empty|has a header but no data rows)|^needs at least 2 samples"
+    r"|^(?:trajectory CSV|sidecar JSON) not found|^is a directory")
+
+
+def _check_csv_names_where(exc: BaseException) -> None:
+    msg = str(exc).split(": ", 1)[1]      # after the file name
+    assert _CSV_WHERE.search(msg), f"error does not say where: {msg!r}"
 
 @pytest.fixture(scope="module")
 def valid_pair(tmp_path_factory):
@@ -232,6 +284,7 @@ def test_fuzz_csv_mutations(tmp_path, valid_pair):
             outcomes["ok"] += 1
         except TrajectoryFileError as exc:
             _check_invalid(exc, TrajectoryFileError)
+            _check_csv_names_where(exc)
             outcomes["error"] += 1
     assert outcomes["error"] > N_CASES // 2, outcomes
 
@@ -254,6 +307,7 @@ def test_fuzz_csv_random_bytes(tmp_path, valid_pair):
             read_trajectory_files(tmp_path / "r.csv")
         except TrajectoryFileError as exc:
             _check_invalid(exc, TrajectoryFileError)
+            _check_csv_names_where(exc)
         finally:
             (tmp_path / "r.json").write_text(json_text)
             (tmp_path / "r.csv").write_text(csv_text)
