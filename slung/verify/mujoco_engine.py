@@ -44,7 +44,8 @@ import numpy as np
 
 from dynamics.errors import InvalidInputError
 from dynamics.params import VehicleParams
-from dynamics.simulate import Event, SimulationResult, _Buffered
+from dynamics.simulate import Event, SimulationResult
+from dynamics.simulate.steps import _Buffered
 from dynamics.state import F_R, F_XQ, N_FULL, N_INPUT, SLACK, TAUT, full_from_slack
 
 from .mujoco_model import RotorModel, build_mjcf, cable_effective_stiffness
