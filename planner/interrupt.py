@@ -13,25 +13,39 @@ outlives the interrupt.
 
 from __future__ import annotations
 
+import threading
+
 __all__ = ["StopRequest"]
 
 
 class StopRequest:
-    """Mixin of the Ipopt iteration callbacks: the process-wide stop request."""
+    """Mixin of the Ipopt iteration callbacks: the stop request of the main thread.
 
-    #: class-level: one request for every solver of the process
-    requested = False
+    Signal handlers run in the main thread, so the request stops the solves of the main
+    thread only (a solve in another thread is not affected).
+    """
+
+    #: ident of the thread whose solves are to stop, or None (class-level: every solver)
+    _thread: int | None = None
 
     @classmethod
     def request(cls) -> None:
-        """Make every running solve stop at its next iteration (then raise, see above)."""
-        StopRequest.requested = True
+        """Make the calling thread's running solve stop at its next iteration (then raise,
+        see above)."""
+        StopRequest._thread = threading.get_ident()
 
     @classmethod
     def clear(cls) -> bool:
-        """Clear the request; returns whether one was pending."""
-        pending, StopRequest.requested = StopRequest.requested, False
+        """Clear the calling thread's request; returns whether one was pending."""
+        pending = StopRequest._thread == threading.get_ident()
+        if pending:
+            StopRequest._thread = None
         return pending
+
+    @staticmethod
+    def stop_now() -> bool:
+        """Whether the solve running in this thread is to stop (checked every iteration)."""
+        return StopRequest._thread is not None and StopRequest._thread == threading.get_ident()
 
     @property
     def target(self):
@@ -41,7 +55,7 @@ class StopRequest:
     @target.setter
     def target(self, value) -> None:
         self.__dict__["_target"] = value
-        if StopRequest.requested:
+        if StopRequest.stop_now():
             self.__dict__["_target"] = None
             StopRequest.clear()
             raise KeyboardInterrupt("planning interrupted")

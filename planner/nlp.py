@@ -467,7 +467,7 @@ class ProgressCallback(StopRequest, ca.Callback):   # StopRequest: Ctrl-C (issue
         return ca.Sparsity.dense(*self._sizes.get(ca.nlpsol_out(i), (0, 1)))
 
     def eval(self, arg):
-        if StopRequest.requested:        # Ctrl-C (issue 14): Ipopt stops, User_Requested_Stop
+        if StopRequest.stop_now():       # Ctrl-C (issue 14): Ipopt stops, User_Requested_Stop
             return [1]
         if self.target is not None:
             names = ca.nlpsol_out()
