@@ -92,9 +92,10 @@ def check_rows(tf, path: str | None = None) -> bool:
             if key == "t" or key not in exp:
                 continue
             e = np.asarray(exp[key]).reshape(sl.stop - sl.start, -1)
-            got = np.asarray(a[sl]).reshape(e.shape)
-            if got.shape != e.shape:
+            got = np.asarray(a[sl])
+            if got.size != e.size:      # a column group of another shape: not the map's
                 continue
+            got = got.reshape(e.shape)
             scale[key] = max(scale.get(key, 0.0), float(np.max(np.abs(e))))
             d = np.abs(got - e)
             i = int(np.argmax(d))
