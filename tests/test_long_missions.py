@@ -11,7 +11,6 @@
 from __future__ import annotations
 
 import os
-import resource
 import subprocess
 import sys
 import time
@@ -96,12 +95,15 @@ def test_chunked_dense_check_matches_one_shot(result_60s):
 def test_600s_mission_memory_does_not_follow_the_rows(tmp_path):
     """60,001 rows (73 MB of CSV); the old code peaked at 1.16 GB, now ~170 MB (of which
     ~150 MB is the interpreter with casadi, numpy, scipy)."""
-    code = ("import resource, sys; from benchmarks.long_missions import _one; "
+    if not os.path.exists("/proc/self/status"):
+        pytest.skip("needs Linux /proc (VmHWM)")
+    # VmHWM: the peak RSS of this process image (ru_maxrss would include the forking
+    # pytest process's size: Linux carries it over fork + exec)
+    code = ("from benchmarks.long_missions import _one; "
             f"_one(600.0, {str(tmp_path / 'l.csv')!r}); "
-            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+            "print([ln for ln in open('/proc/self/status') if ln.startswith('VmHWM')][0])")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
                          timeout=600, env=dict(os.environ, PYTHONPATH=ROOT))
     assert out.returncode == 0, out.stderr[-2000:]
-    peak_mb = int(out.stdout.split()[-1]) / 1024
+    peak_mb = int(out.stdout.split()[-2]) / 1024
     assert peak_mb < 400, peak_mb
-    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss > 0
