@@ -36,6 +36,7 @@ import scipy.sparse
 
 from dynamics.flatness import N_PARAMS, flatness_function
 
+from .interrupt import StopRequest
 from .limits import n_parameters, nlp_rows, row_names
 from .spline import basis_matrix, clamped_uniform_knots, derivative_gram
 
@@ -433,7 +434,7 @@ class _SampleHessian(ca.Callback):
         return 0
 
 
-class ProgressCallback(ca.Callback):
+class ProgressCallback(StopRequest, ca.Callback):   # StopRequest: Ctrl-C (issue 14)
     """Ipopt iteration callback forwarding ``(iteration, objective, inf_pr)`` to ``target``.
 
     ``inf_pr`` is the largest violation of ``lbg <= g <= ubg`` (set ``lbg``/``ubg`` to get
@@ -466,6 +467,8 @@ class ProgressCallback(ca.Callback):
         return ca.Sparsity.dense(*self._sizes.get(ca.nlpsol_out(i), (0, 1)))
 
     def eval(self, arg):
+        if StopRequest.stop_now():       # Ctrl-C (issue 14): Ipopt stops, User_Requested_Stop
+            return [1]
         if self.target is not None:
             names = ca.nlpsol_out()
             gval = arg[names.index("g")].full().ravel()

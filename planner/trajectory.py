@@ -141,6 +141,11 @@ class FlatTrajectory:
             object.__setattr__(self, "_spl", cached)
         return cached
 
+    def flat_derivatives_fast(self, t) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`flat_derivatives` (kept for the dense check's callers: the one evaluation is
+        already de Boor's algorithm through ``scipy.interpolate.BSpline``)."""
+        return self.flat_derivatives(t)
+
     def sample(self, t, params) -> dict:
         """Every flatness-map output at times ``t`` for vehicle ``params`` (VehicleParams).
 
