@@ -33,7 +33,7 @@ import numpy as np
 
 from dynamics.flatness import flatness_function, params_vector
 
-from .constraints import check_samples
+from .constraints import dense_check
 from .limits import active_rows, row_parameters
 from .nlp import N_XD, _point_function, _sparse
 from .options import YAW_MODES  # noqa: F401 - documented here
@@ -53,6 +53,13 @@ def _mz_function() -> ca.Function:
     p = ca.SX.sym("p", 10)
     out = flatness_function()(xL_d=X, psi_d=Y, p=p)
     return ca.Function("yaw_moment", [X, Y, p], [out["M"][2]], ["xL_d", "psi_d", "p"], ["Mz"])
+
+
+def _mz_inputs(traj, t, p):
+    """Mapped inputs of :func:`_mz_function` along ``traj`` at times ``t``."""
+    X, Y = traj.flat_derivatives(t)
+    return (ca.DM(np.transpose(X, (1, 0, 2)).reshape(3, -1)), ca.DM(Y.reshape(1, -1)),
+            ca.repmat(ca.DM(p), 1, t.size))
 
 
 def _authority(mission, lim) -> float:
@@ -139,10 +146,7 @@ def plan_yaw(result, options) -> tuple[FlatTrajectory | None, dict]:
     # start: the profile's yaw projected on the spline (least squares)
     psi_prof = traj.flat_derivatives(tau * T)[1][:, 0]
     c0 = np.linalg.lstsq(B[0], psi_prof, rcond=None)[0]
-    Mz0 = float(np.max(np.abs(np.array(mz.map(N, "serial")(
-        ca.DM(Xphys), ca.DM(np.column_stack([psi_prof, *(traj.flat_derivatives(tau * T)[1][:, k]
-                                                           for k in (1, 2))]).reshape(1, -1)),
-        ca.repmat(ca.DM(p), 1, N))))))
+    Mz0 = float(np.max(np.abs(np.array(mz.map(N, "serial")(*_mz_inputs(traj, tau * T, p))))))
     sol = solver(x0=c0, lbg=lbg[keep], ubg=ubg[keep])
     st = solver.stats()
     report = {"status": str(st.get("return_status")), "iterations": int(st.get("iter_count", 0)),
@@ -156,11 +160,12 @@ def plan_yaw(result, options) -> tuple[FlatTrajectory | None, dict]:
                               yaw_control_points=cy)
         from dynamics.flatness import FlatnessMap
 
-        tt = np.linspace(0.0, T, max(int(math.ceil(T / options.dense_dt)), 2) + 1)
-        smp = FlatnessMap(veh).at(cand, tt)
-        margins = check_samples(smp, lim)
+        fmap = FlatnessMap(veh)
+        margins = dense_check(fmap, cand, lim, options.dense_dt)      # chunked, bounded memory
         report["dense_check_margins"] = {k: v[0] for k, v in margins.items()}
-        report["max_abs_Mz"] = float(np.max(np.abs(smp["M"][:, 2])))
+        tt = np.linspace(0.0, T, max(int(math.ceil(T / options.dense_dt)), 2) + 1)
+        report["max_abs_Mz"] = float(np.max(np.abs(np.array(mz.map(tt.size, "serial")(
+            *_mz_inputs(cand, tt, p))))))
         if all(v[0] >= -options.check_tol for v in margins.values()):
             new = cand
         else:
