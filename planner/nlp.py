@@ -37,12 +37,13 @@ import scipy.sparse
 from dynamics.flatness import N_PARAMS, flatness_function
 
 from .limits import n_parameters, nlp_rows, row_names
+from .progress import ProgressCallback
+from .sample_hessian import SampleHessian
 from .spline import basis_matrix, clamped_uniform_knots, derivative_gram
 
-__all__ = ["Structure", "get_solver", "solve_nlp"]
+__all__ = ["Structure", "get_solver", "solve_nlp", "ProgressCallback"]
 
 N_XD = 7     # derivatives 0..6 of x_L
-_MAP_MODE = "thread"
 
 # Ipopt settings: measured on this machine, MUMPS stalls at tiny steps unless
 # mumps_scaling = 0; single-threaded linear algebra is faster on 2 cores.
@@ -69,7 +70,7 @@ class Structure:
     #: ``((family, rows), ...)`` of the limits table enforced (planner.limits.active_rows)
     rows: tuple
     smoothness_order: int
-    #: "lbfgs", "exact" (exact Lagrangian Hessian assembled per sample, _SampleHessian;
+    #: "lbfgs", "exact" (exact Lagrangian Hessian assembled per sample, planner.sample_hessian.SampleHessian;
     #: min_time with 3+ waypoints) or "objective": exact Hessian of the objective only, the
     #: constraints' curvature dropped (fixed_time: an ill-conditioned quadratic that
     #: L-BFGS cannot resolve; the constraints' exact Hessians stall Ipopt, measured)
@@ -275,8 +276,9 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
         hess_rest = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [ca.triu(H)],
                                 ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
         if st.hessian == "exact":
-            hess_cb = _SampleHessian(st, Bstack, p_layout, n_p, g.numel(), g_blocks["colloc"],
-                                     n_con, hess_rest)
+            hess_cb = SampleHessian([Bstack], st.degree, _point_hessian(st.rows), p_layout,
+                                    n_p, g.numel(), g_blocks["colloc"], n_con, st.n_lp,
+                                    hess_rest)
             opts["hess_lag"] = hess_cb
         else:
             opts["hess_lag"] = hess_rest
@@ -294,189 +296,6 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
                  time.perf_counter() - t0, G, B0, B1, Bstack)
     sv.hess_cb = hess_cb          # keep the Python callback alive as long as the solver
     return sv
-
-
-class _SampleHessian(ca.Callback):
-    r"""Exact Hessian of the Lagrangian, assembled sample by sample (Ipopt ``hess_lag``).
-
-    The Lagrangian is :math:`\sigma J(x) + \sum_j \lambda_j^T g_j(z_j) + \lambda_b^T g_b(x)`
-    with :math:`z_j = A_j x = (\mathrm{vec}\,Y_j, s/T_0)` linear in the variables (the
-    spline jets at collocation sample ``j`` depend on ``d + 1`` control points only), so
-    the Hessian is :math:`\sigma \nabla^2 J + \nabla^2 (\lambda_b^T g_b)
-    + \sum_j A_j^T H_j A_j` with :math:`H_j = \nabla^2_z (\lambda_j^T g_j)` (22 x 22, one
-    mapped SX Function over the flatness map, paper Section III). The sum is formed in
-    numpy on the 25 x 25 local blocks and scattered into a fixed sparsity: one pass per
-    iteration instead of a coloured sweep of the whole graph. Measured on 4-16 waypoint
-    missions: 40-150 Ipopt iterations where L-BFGS needs 250-500+ or fails.
-    Clipping each :math:`H_j` to its PSD part was tried and is slower (linear
-    convergence: the dropped negative curvature is large).
-    """
-
-    def __init__(self, st, Bstack, p_layout, n_p, n_g, colloc, n_con, hess_rest):
-        ca.Callback.__init__(self)
-        n, N, d = st.n_ctrl, st.n_colloc, st.degree
-        self.n, self.N, self.n_con = n, N, n_con
-        self.n_x = 3 * n + 1
-        self.n_p, self.n_g = n_p, n_g
-        self.p_layout, self.colloc = p_layout, colloc
-        self.Bs_sparse = scipy.sparse.csr_matrix(
-            np.transpose(Bstack, (1, 0, 2)).reshape(N * N_XD, n))
-        # local support of every sample: d + 1 consecutive control points from i0
-        nz = np.any(Bstack != 0.0, axis=0)                                # (N, n)
-        i0 = np.array([np.nonzero(r)[0][0] for r in nz])
-        i0 = np.minimum(i0, n - (d + 1))
-        w = d + 1
-        for j in range(N):
-            assert not np.any(nz[j, :i0[j]]) and not np.any(nz[j, i0[j] + w:])
-        self.A = np.zeros((N, 22, 3 * w + 1))
-        for k in range(N_XD):
-            rows = np.take_along_axis(Bstack[k], i0[:, None] + np.arange(w)[None, :], axis=1)
-            for a in range(3):
-                self.A[:, a + 3 * k, a * w:(a + 1) * w] = rows
-        gidx = np.concatenate([(i0[:, None] + np.arange(w)[None, :] + n * a)
-                               for a in range(3)] + [np.full((N, 1), 3 * n)], axis=1)
-        iu = np.triu_indices(3 * w + 1)
-        self.iu = iu
-        rows_s, cols_s = gidx[:, iu[0]].ravel(), gidx[:, iu[1]].ravel()   # local order is
-        # monotone in the global index, so the local upper triangle is the global one
-        self.hess_rest = hess_rest
-        sp_rest = hess_rest.sparsity_out(0)
-        r_rest, c_rest = (np.array(v, dtype=np.int64) for v in sp_rest.get_triplet())
-        nx = self.n_x
-        keys = np.unique(np.concatenate([cols_s * nx + rows_s, c_rest * nx + r_rest]))
-        cols_u, rows_u = keys // nx, keys % nx
-        colind = np.searchsorted(cols_u, np.arange(nx + 1))
-        self.sp = ca.Sparsity(nx, nx, colind.tolist(), rows_u.tolist())
-        self.pos_s = np.searchsorted(keys, cols_s * nx + rows_s)
-        self.pos_rest = np.searchsorted(keys, c_rest * nx + r_rest)
-        self.nnz = keys.size
-        self.hmap = _point_hessian(st.rows).map(N, _MAP_MODE, 2)
-        self.n_lp = st.n_lp
-        self.construct("slung_convex_hessian", {})
-
-    def get_n_in(self):
-        return 4
-
-    def get_n_out(self):
-        return 1
-
-    def get_name_in(self, i):
-        return ("x", "p", "lam_f", "lam_g")[i]
-
-    def get_name_out(self, i):
-        return "triu_hess_gamma_x_x"
-
-    def get_sparsity_in(self, i):
-        return ca.Sparsity.dense((self.n_x, self.n_p, 1, self.n_g)[i], 1)
-
-    def get_sparsity_out(self, i):
-        return self.sp
-
-    def has_eval_buffer(self):
-        return True
-
-    def _buffers(self):
-        """Zero-copy evaluation buffers of the mapped sample Hessian and the rest."""
-        N = self.N
-        self._in = [np.zeros(3 * N_XD * N), np.zeros(3 * N), np.zeros(N),
-                    np.zeros(N_PARAMS * N), np.zeros(self.n_lp * N),
-                    np.zeros(self.n_con * N)]
-        self._H = np.zeros(22 * 22 * N)
-        buf, self._hev = self.hmap.buffer()
-        for i, v in enumerate(self._in):
-            buf.set_arg(i, memoryview(v))
-        buf.set_res(0, memoryview(self._H))
-        self._hbuf = buf
-        self._rest_out = np.zeros(self.hess_rest.nnz_out(0))
-        self._rest_in = [np.zeros(self.n_x), np.zeros(self.n_p), np.zeros(1),
-                         np.zeros(self.n_g)]
-        rbuf, self._rev = self.hess_rest.buffer()
-        for i, v in enumerate(self._rest_in):
-            rbuf.set_arg(i, memoryview(v))
-        rbuf.set_res(0, memoryview(self._rest_out))
-        self._rbuf = rbuf
-        self._p_last = None
-
-    def eval_buffer(self, arg, res):
-        if not hasattr(self, "_hev"):
-            self._buffers()
-        x = np.frombuffer(arg[0], dtype=float)
-        p = np.frombuffer(arg[1], dtype=float)
-        lam_f = np.frombuffer(arg[2], dtype=float)
-        lam_g = np.frombuffer(arg[3], dtype=float)
-        n, N, lay = self.n, self.N, self.p_layout
-        P = x[:3 * n].reshape(n, 3, order="F")
-        T0 = float(p[lay["T0"]][0])
-        c = x[3 * n] / T0
-        # column-major layouts of the mapped inputs (3 x 7N jets: (j, k) columns)
-        Y, psi, cc, veh, lpv, lam = self._in
-        Y[:] = (self.Bs_sparse @ P).ravel()
-        if self._p_last is None or not np.array_equal(self._p_last, p):
-            psi[:] = p[lay["psi"]]
-            veh[:] = np.tile(p[lay["veh"]], N)
-            lpv[:] = np.tile(p[lay["lp"]], N)
-            self._p_last = p.copy()
-        cc[:] = c
-        lam[:] = lam_g[self.colloc]
-        self._hev()
-        H = self._H.reshape(N, 22, 22)                           # H_j (symmetric)
-        A = self.A.copy()
-        A[:, 21, -1] = 1.0 / T0
-        Hl = np.transpose(A, (0, 2, 1)) @ H @ A                # (N, 25, 25)
-        vals = np.bincount(self.pos_s, weights=Hl[:, self.iu[0], self.iu[1]].ravel(),
-                           minlength=self.nnz)
-        for dst, src in zip(self._rest_in, (x, p, lam_f, lam_g), strict=True):
-            dst[:] = src
-        self._rev()
-        vals += np.bincount(self.pos_rest, weights=self._rest_out, minlength=self.nnz)
-        np.frombuffer(res[0], dtype=float)[:] = vals
-        return 0
-
-
-class ProgressCallback(ca.Callback):
-    """Ipopt iteration callback forwarding ``(iteration, objective, inf_pr)`` to ``target``.
-
-    ``inf_pr`` is the largest violation of ``lbg <= g <= ubg`` (set ``lbg``/``ubg`` to get
-    it; 0 otherwise). Shared by the flat planner and the collocation baseline.
-    """
-
-    def __init__(self, n_x: int, n_g: int, name: str = "slung_progress"):
-        ca.Callback.__init__(self)
-        self._sizes = {"x": (n_x, 1), "f": (1, 1), "g": (n_g, 1), "lam_x": (n_x, 1),
-                       "lam_g": (n_g, 1), "lam_p": (0, 1)}
-        self.target = None
-        self.lbg = None
-        self.ubg = None
-        self.iteration = 0
-        self.construct(name, {})
-
-    def get_n_in(self):
-        return ca.nlpsol_n_out()
-
-    def get_n_out(self):
-        return 1
-
-    def get_name_in(self, i):
-        return ca.nlpsol_out(i)
-
-    def get_name_out(self, i):
-        return "ret"
-
-    def get_sparsity_in(self, i):
-        return ca.Sparsity.dense(*self._sizes.get(ca.nlpsol_out(i), (0, 1)))
-
-    def eval(self, arg):
-        if self.target is not None:
-            names = ca.nlpsol_out()
-            gval = arg[names.index("g")].full().ravel()
-            inf_pr = 0.0
-            if self.lbg is not None and gval.size:
-                inf_pr = float(max(0.0, np.max(self.lbg - gval), np.max(gval - self.ubg)))
-            fval = float(arg[names.index("f")])
-            it = self.iteration
-            self.iteration += 1
-            self.target(it, fval, inf_pr)
-        return [0]
 
 
 def _n_g(st: Structure) -> int:

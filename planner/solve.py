@@ -541,7 +541,7 @@ def _min_time_attempts(mission, opts: PlanOptions):
 
     Measured on random 1-2 m waypoint missions (reference vehicle, thrust_max 12 N):
     with 3 or more waypoints the L-BFGS NLP needs 250-500+ iterations (it fails at 8) while
-    the exact Hessian (:class:`planner.nlp._SampleHessian`) converges in 40-150; on
+    the exact Hessian (:class:`planner.sample_hessian.SampleHessian`) converges in 40-150; on
     rest-to-rest moves it is the other way round (L-BFGS 20 iterations, the exact Hessian
     stalls in inertia corrections). The remaining strategies are fall-backs.
     """

@@ -1,0 +1,184 @@
+r"""Exact Lagrangian Hessian of the spline NLPs, assembled sample by sample (Ipopt ``hess_lag``).
+
+Shared by the global-time-scale NLP (:mod:`planner.nlp`, one segment) and the per-segment
+NLP (:mod:`planner.segnlp`, one time scale per waypoint segment). Variables are
+``x = (vec P, s)`` with ``P`` the stacked control points of every segment (column-major)
+and ``s`` the segments' time scales; sample ``j`` of segment ``i`` reads the jet
+:math:`z_j = A_j x = (\mathrm{vec}\,Y_j, s_i / T_{0,i})` of ``d + 1`` control points of its
+own segment, so the Hessian is :math:`\sigma \nabla^2 J + \nabla^2(\lambda_b^T g_b)
++ \sum_j A_j^T H_j A_j` with :math:`H_j = \nabla^2_z(\lambda_j^T g_j)` (22 x 22, one mapped
+SX Function over the flatness map, paper Section III). The sum is formed in numpy on the
+``(3(d+1)+1)^2`` local blocks and scattered into a fixed (block-banded) sparsity: one pass per
+iteration, cost linear in the number of samples. Clipping each :math:`H_j` to its PSD part
+was tried earlier and is slower (linear convergence).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import scipy.sparse
+
+from dynamics.flatness import N_PARAMS
+
+N_XD = 7
+MAP_MODE = "thread"
+
+__all__ = ["SampleHessian", "segment_bases"]
+
+
+def segment_bases(blocks):
+    """Global sparse basis (rows (sample j, derivative k), columns = stacked control points).
+
+    ``blocks``: per-segment basis stacks ``(7, N_i, n_i)``. Returns ``(Bs, seg_of)`` with
+    ``Bs`` a CSR matrix ``(7 sum N_i, sum n_i)`` and ``seg_of`` the segment of every sample.
+    """
+    mats = [scipy.sparse.csr_matrix(np.transpose(B, (1, 0, 2)).reshape(-1, B.shape[2]))
+            for B in blocks]
+    Bs = scipy.sparse.block_diag(mats, format="csr")
+    Bs.eliminate_zeros()
+    seg_of = np.concatenate([np.full(B.shape[1], i) for i, B in enumerate(blocks)])
+    return Bs, seg_of
+
+
+def _local_maps(blocks, degree):
+    """Per-sample local maps ``A`` (N, 22, 3w+1) and global variable indices (N, 3w+1)."""
+    w = degree + 1
+    n_tot = sum(B.shape[2] for B in blocks)
+    A_all, g_all = [], []
+    off = 0
+    for i, Bst in enumerate(blocks):
+        n, N = Bst.shape[2], Bst.shape[1]
+        nz = np.any(Bst != 0.0, axis=0)                                 # (N, n)
+        i0 = np.array([np.nonzero(r)[0][0] for r in nz])
+        i0 = np.minimum(i0, n - w)
+        for j in range(N):
+            assert not np.any(nz[j, :i0[j]]) and not np.any(nz[j, i0[j] + w:])
+        A = np.zeros((N, 22, 3 * w + 1))
+        for k in range(N_XD):
+            rows = np.take_along_axis(Bst[k], i0[:, None] + np.arange(w)[None, :], axis=1)
+            for a in range(3):
+                A[:, a + 3 * k, a * w:(a + 1) * w] = rows
+        gidx = np.concatenate([(off + i0[:, None] + np.arange(w)[None, :] + n_tot * a)
+                               for a in range(3)] + [np.full((N, 1), 3 * n_tot + i)], axis=1)
+        A_all.append(A)
+        g_all.append(gidx)
+        off += n
+    return np.concatenate(A_all), np.concatenate(g_all), n_tot
+
+
+class SampleHessian(ca.Callback):
+    """Ipopt ``hess_lag`` callback (see the module docstring).
+
+    Parameters: ``blocks`` per-segment basis stacks, ``point_hessian`` the per-sample
+    Hessian Function (:func:`planner.nlp._point_hessian`), ``p_layout`` with slices ``veh``,
+    ``T0`` (one per segment), ``psi`` and ``lp``; ``colloc`` the slice of the collocation
+    multipliers in ``lam_g``; ``hess_rest`` the triu Hessian of the objective and the
+    non-sample rows (same inputs as Ipopt's).
+    """
+
+    def __init__(self, blocks, degree, point_hessian, p_layout, n_p, n_g, colloc, n_con,
+                 n_lp, hess_rest):
+        ca.Callback.__init__(self)
+        self.Bs_sparse, self.seg_of = segment_bases(blocks)
+        self.A, gidx, n_tot = _local_maps(blocks, degree)
+        self.n_tot, self.S = n_tot, len(blocks)
+        self.N = self.A.shape[0]
+        self.n_con, self.n_lp = n_con, n_lp
+        self.n_x = 3 * n_tot + self.S
+        self.n_p, self.n_g = n_p, n_g
+        self.p_layout, self.colloc = p_layout, colloc
+        iu = np.triu_indices(self.A.shape[2])
+        self.iu = iu
+        rows_s, cols_s = gidx[:, iu[0]].ravel(), gidx[:, iu[1]].ravel()   # local order is
+        # monotone in the global index, so the local upper triangle is the global one
+        self.hess_rest = hess_rest
+        sp_rest = hess_rest.sparsity_out(0)
+        r_rest, c_rest = (np.array(v, dtype=np.int64) for v in sp_rest.get_triplet())
+        nx = self.n_x
+        keys = np.unique(np.concatenate([cols_s * nx + rows_s, c_rest * nx + r_rest]))
+        cols_u, rows_u = keys // nx, keys % nx
+        colind = np.searchsorted(cols_u, np.arange(nx + 1))
+        self.sp = ca.Sparsity(nx, nx, colind.tolist(), rows_u.tolist())
+        self.pos_s = np.searchsorted(keys, cols_s * nx + rows_s)
+        self.pos_rest = np.searchsorted(keys, c_rest * nx + r_rest)
+        self.nnz = keys.size
+        self.hmap = point_hessian.map(self.N, MAP_MODE, 2)
+        self.construct("slung_sample_hessian", {})
+
+    def get_n_in(self):
+        return 4
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ("x", "p", "lam_f", "lam_g")[i]
+
+    def get_name_out(self, i):
+        return "triu_hess_gamma_x_x"
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense((self.n_x, self.n_p, 1, self.n_g)[i], 1)
+
+    def get_sparsity_out(self, i):
+        return self.sp
+
+    def has_eval_buffer(self):
+        return True
+
+    def _buffers(self):
+        """Zero-copy evaluation buffers of the mapped sample Hessian and the rest."""
+        N = self.N
+        self._in = [np.zeros(3 * N_XD * N), np.zeros(3 * N), np.zeros(N),
+                    np.zeros(N_PARAMS * N), np.zeros(self.n_lp * N),
+                    np.zeros(self.n_con * N)]
+        self._H = np.zeros(22 * 22 * N)
+        buf, self._hev = self.hmap.buffer()
+        for i, v in enumerate(self._in):
+            buf.set_arg(i, memoryview(v))
+        buf.set_res(0, memoryview(self._H))
+        self._hbuf = buf
+        self._rest_out = np.zeros(self.hess_rest.nnz_out(0))
+        self._rest_in = [np.zeros(self.n_x), np.zeros(self.n_p), np.zeros(1),
+                         np.zeros(self.n_g)]
+        rbuf, self._rev = self.hess_rest.buffer()
+        for i, v in enumerate(self._rest_in):
+            rbuf.set_arg(i, memoryview(v))
+        rbuf.set_res(0, memoryview(self._rest_out))
+        self._rbuf = rbuf
+        self._p_last = None
+
+    def eval_buffer(self, arg, res):
+        if not hasattr(self, "_hev"):
+            self._buffers()
+        x = np.frombuffer(arg[0], dtype=float)
+        p = np.frombuffer(arg[1], dtype=float)
+        lam_f = np.frombuffer(arg[2], dtype=float)
+        lam_g = np.frombuffer(arg[3], dtype=float)
+        n, N, lay = self.n_tot, self.N, self.p_layout
+        P = x[:3 * n].reshape(n, 3, order="F")
+        T0 = np.asarray(p[lay["T0"]], dtype=float)[self.seg_of]
+        s = x[3 * n:][self.seg_of]
+        Y, psi, cc, veh, lpv, lam = self._in
+        Y[:] = (self.Bs_sparse @ P).ravel()      # column-major 3 x 7N jets: (j, k) columns
+        if self._p_last is None or not np.array_equal(self._p_last, p):
+            psi[:] = p[lay["psi"]]
+            veh[:] = np.tile(p[lay["veh"]], N)
+            lpv[:] = np.tile(p[lay["lp"]], N)
+            self._p_last = p.copy()
+        cc[:] = s / T0
+        lam[:] = lam_g[self.colloc]
+        self._hev()
+        H = self._H.reshape(N, 22, 22)                           # H_j (symmetric)
+        A = self.A.copy()
+        A[:, 21, -1] = 1.0 / T0
+        Hl = np.transpose(A, (0, 2, 1)) @ H @ A
+        vals = np.bincount(self.pos_s, weights=Hl[:, self.iu[0], self.iu[1]].ravel(),
+                           minlength=self.nnz)
+        for dst, src in zip(self._rest_in, (x, p, lam_f, lam_g), strict=True):
+            dst[:] = src
+        self._rev()
+        vals += np.bincount(self.pos_rest, weights=self._rest_out, minlength=self.nnz)
+        np.frombuffer(res[0], dtype=float)[:] = vals
+        return 0
