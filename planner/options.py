@@ -84,6 +84,15 @@ class PlanOptions:
         Clearance (m) added to every obstacle radius, default 0.05.
     duration_guess_factor : float
         The initial guess uses this multiple of the conservative duration, default 1.0.
+    free_durations : int
+        1: free-duration ``min_time`` first tries the per-segment NLP
+        (:mod:`planner.segsolve`: one B-spline and one time scale per waypoint segment, so
+        every segment duration is optimised; falls back to the global-time-scale cascade);
+        0 (default): the cascade only (one time scale over the sqrt-distance allocation).
+    resolution_levels : int
+        With ``free_durations``: nested knot refinements of the segments whose limits bind,
+        re-solved warm until the duration improves by less than 0.2 %, default 0 (0..4;
+        one-segment missions only, see :mod:`planner.segsolve`).
     """
 
     sample_dt: float = 0.01
@@ -104,6 +113,8 @@ class PlanOptions:
     default_tension_fraction: float = 0.1
     obstacle_margin: float = 0.05
     duration_guess_factor: float = 1.0
+    free_durations: int = 0
+    resolution_levels: int = 0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -115,7 +126,7 @@ class PlanOptions:
             if not math.isfinite(v):
                 raise InvalidInputError(f"option {f.name} must be finite, got {v!r}")
         for name in ("degree", "ctrl_per_segment", "samples_per_span", "max_refinements",
-                     "max_iter", "print_level"):
+                     "max_iter", "print_level", "free_durations", "resolution_levels"):
             _check(float(getattr(self, name)).is_integer(),
                    f"option {name} must be an integer, got {getattr(self, name)!r}")
             object.__setattr__(self, name, int(getattr(self, name)))
@@ -158,6 +169,13 @@ class PlanOptions:
         _check(0.2 <= self.duration_guess_factor <= 10,
                f"option duration_guess_factor must be in [0.2, 10], got "
                f"{self.duration_guess_factor}")
+        self._check_mintime()
+
+    def _check_mintime(self) -> None:
+        _check(self.free_durations in (0, 1),
+               f"option free_durations must be 0 or 1, got {self.free_durations}")
+        _check(0 <= self.resolution_levels <= 4,
+               f"option resolution_levels must be in 0..4, got {self.resolution_levels}")
 
     def replace(self, **changes) -> "PlanOptions":
         """A validated copy with some options changed (unknown names raise)."""

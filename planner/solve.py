@@ -25,13 +25,15 @@ import numpy as np
 from dynamics.errors import InfeasibleError, InvalidInputError, MissionError, SolverError
 from dynamics.flatness import FlatnessMap, params_vector
 
-from .constraints import ResolvedLimits, check_samples, resolve_limits, worst_of
+from .constraints import check_samples, resolve_limits, worst_of
 from .limits import active_rows, row_parameters
 from .nlp import N_XD, NLPInput, Structure, get_solver, solve_nlp
 from .options import PlanOptions
+from .prechecks import _min_duration_bound, _prechecks
 from .result import PlanResult
 from .spline import basis_matrix, derivative_gram, yaw_profile
 from .trajectory import FlatTrajectory
+from .mintime import _min_time_cascade, _min_time_with_times  # noqa: E402
 
 __all__ = ["plan"]
 
@@ -88,72 +90,6 @@ def _yaw_values(mission):
             last = float(w.yaw)
         vals.append(first if last is None else last)
     return np.array(vals)
-
-
-# ------------------------------------------------------------------- pre-checks ----------
-
-def _prechecks(mission, lim: ResolvedLimits, pos, vel) -> None:
-    veh = mission.vehicle
-    hover = veh.hover_thrust
-    if hover > lim.thrust_upper:
-        raise InfeasibleError(
-            f"hover thrust (m_Q + m_L) g = {hover:.4g} N exceeds the usable thrust "
-            f"{lim.thrust_upper:.4g} N (thrust_max after control_reserve)",
-            worst_violation={"constraint": "thrust_upper", "time": 0.0,
-                             "amount": (hover - lim.thrust_upper) / lim.thrust_upper})
-    if hover < lim.thrust_lower:
-        raise InfeasibleError(
-            f"hover thrust {hover:.4g} N is below the usable minimum thrust "
-            f"{lim.thrust_lower:.4g} N (thrust_min after control_reserve)",
-            worst_violation={"constraint": "thrust_lower", "time": 0.0,
-                             "amount": (lim.thrust_lower - hover) / lim.thrust_upper})
-    if veh.load_mass * veh.gravity < lim.tension_min:
-        raise InfeasibleError(
-            f"the hanging load's tension m_L g = {veh.load_mass * veh.gravity:.4g} N is below "
-            f"tension_min = {lim.tension_min:.4g} N at rest",
-            worst_violation={"constraint": "tension", "time": 0.0,
-                             "amount": (lim.tension_min - veh.load_mass * veh.gravity)
-                             / lim.tension_scale})
-    for k in range(lim.n_obstacles):
-        c, r = lim.obstacle_centers[k], lim.obstacle_clearance[k]
-        for i in (0, pos.shape[0] - 1):
-            if vel[i] is None:   # at rest the load hangs: cable from x_L to x_L + l e3
-                a = pos[i][None]
-                b = a + np.array([[0.0, 0.0, veh.cable_length]])
-                from .constraints import segment_distance
-                d = float(segment_distance(c, b, a)[0])
-                if d < r:
-                    which = "start" if i == 0 else "goal"
-                    raise InfeasibleError(
-                        f"the {which} (load, cable, quadrotor hanging) is within obstacle {k} "
-                        f"(distance {d:.3g} m < radius + margin {r:.3g} m)",
-                        worst_violation={"constraint": f"obstacle_{k}",
-                                         "time": 0.0 if i == 0 else math.nan,
-                                         "amount": (r - d) / r})
-
-
-def _min_duration_bound(mission, lim, pos, vel) -> float:
-    """Lower bound (s) on any rest-to-rest duration from the thrust limit.
-
-    The centre of mass of quadrotor + load obeys :math:`(m_Q + m_L)(\\ddot x_c + g e_3) =
-    f R e_3`, so along the unit start-to-goal direction ``u`` its acceleration is at most
-    :math:`a_+ = f_{max}/m - g u_z` forwards and :math:`a_- = f_{max}/m + g u_z` backwards.
-    A hanging start and goal have the CoM displaced by the load displacement ``D``; the
-    fastest 1-D rest-to-rest motion with those bounds takes
-    :math:`v (1/a_+ + 1/a_-)` with :math:`v = \\sqrt{2 D a_+ a_- / (a_+ + a_-)}`.
-    """
-    if vel[0] is not None or vel[-1] is not None:
-        return 0.0
-    d = pos[-1] - pos[0]
-    D = float(np.linalg.norm(d))
-    if D == 0.0:
-        return 0.0
-    u = d / D
-    veh = mission.vehicle
-    amax = lim.thrust_upper / veh.total_mass
-    ap, am = amax - veh.gravity * u[2], amax + veh.gravity * u[2]
-    v = math.sqrt(2 * D * ap * am / (ap + am))
-    return v * (1 / ap + 1 / am)
 
 
 # -------------------------------------------------------------------- guess ----------------
@@ -501,76 +437,3 @@ def plan(mission, options: PlanOptions | None = None, *, progress=None) -> PlanR
                       stats=stats, duration=traj.duration, mission=mission, trajectory=traj,
                       waypoint_times=tuple(float(v) * traj.duration for v in tau_wp),
                       options=opts)
-
-
-def _min_time_with_times(prob, gram, T_lo, times, progress, stats):
-    """``min_time`` with fixed interior waypoint times: bisection on the total duration.
-
-    The allocation depends on ``T`` (anchors ``t_i / T``), so each candidate is a fixed-time
-    feasibility solve (minimum smoothness); the shortest feasible one on a 2 % bracket is kept.
-    """
-    t_last = max(t for t in times if t is not None)
-    T_guess, _, _ = _guess_duration(prob, gram, T_lo)
-    lo = max(T_lo, t_last * 1.001)
-    hi = max(T_guess, lo * 1.5)
-    best = None
-    for _ in range(40):
-        tau_wp = _allocation(prob.pos, times, hi)
-        P = prob.min_snap(tau_wp, hi, gram)
-        out = _solve_allocation(prob, "fixed_time", hi, P, tau_wp, True, progress, stats)
-        if out[0] is not None:
-            best = (*out, tau_wp)
-            break
-        lo, hi = hi, hi * 1.5
-    if best is None:
-        return (*out, tau_wp)
-    while hi / lo > 1.02:
-        mid = math.sqrt(lo * hi)
-        tau_wp = _allocation(prob.pos, times, mid)
-        P = prob.min_snap(tau_wp, mid, gram)
-        out = _solve_allocation(prob, "fixed_time", mid, P, tau_wp, True, progress, stats)
-        if out[0] is not None:
-            best, hi = (*out, tau_wp), mid
-        else:
-            lo = mid
-    return best
-
-
-def _min_time_attempts(mission, opts: PlanOptions):
-    """The ``min_time`` strategies tried in order, as ``(hessian, options)``.
-
-    Measured on random 1-2 m waypoint missions (reference vehicle, thrust_max 12 N):
-    with 3 or more waypoints the L-BFGS NLP needs 250-500+ iterations (it fails at 8) while
-    the exact Hessian (:class:`planner.sample_hessian.SampleHessian`) converges in 40-150; on
-    rest-to-rest moves it is the other way round (L-BFGS 20 iterations, the exact Hessian
-    stalls in inertia corrections). The remaining strategies are fall-backs.
-    """
-    coarse = opts.replace(ctrl_per_segment=min(opts.ctrl_per_segment, 3))
-    # the first strategy gets a budget (all measured exact-Hessian solves took <= 104
-    # iterations) so that a failure leaves time for the fall-backs
-    first = opts.replace(max_iter=min(opts.max_iter, 250))
-    if len(mission.waypoints) > 2:
-        return [("exact", first), ("lbfgs", opts), ("lbfgs", coarse)]
-    return [("lbfgs", first), ("exact", opts)]
-
-
-def _min_time_cascade(prob0, mission, opts, lim, T_lo, progress, stats):
-    """Free-duration ``min_time``: the first strategy whose plan passes the dense check."""
-    out = None
-    tried = []
-    for hessian, o in _min_time_attempts(mission, opts):
-        prob = _Problem(mission, o, lim, o.samples_per_span, hessian)
-        t0 = time.perf_counter()
-        sv, cached = get_solver(prob.structure, o.print_level, o.max_iter, o.tol)
-        stats["setup_time_s"] += 0.0 if cached else time.perf_counter() - t0
-        T, P, tau_wp = _guess_duration(prob, sv.gram, T_lo)
-        T *= o.duration_guess_factor
-        traj, margins, res = _solve_allocation(prob, "min_time", T, P, tau_wp, False,
-                                               progress, stats)
-        tried.append(f"{hessian}/ctrl{o.ctrl_per_segment}: {res['status']}")
-        out = (traj, margins, res, tau_wp)
-        if traj is not None:
-            break
-    stats["strategy"] = tried[-1].split(":")[0]
-    stats["attempts"] = tried
-    return out

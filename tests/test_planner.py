@@ -253,3 +253,18 @@ def test_eight_waypoints_plan_is_checked_and_deterministic(results):
     again = plan(MISSIONS["eight_waypoints"]())
     assert again.duration == r.duration
     assert np.array_equal(again.trajectory.control_points, r.trajectory.control_points)
+
+
+def test_free_segment_durations_are_checked_and_not_slower(results):
+    """Per-segment time scales (PlanOptions.free_durations, planner.segsolve): the plan passes
+    the dense check, is C^6 across the joins and is no slower than the one-time-scale plan."""
+    r = plan(_mission(WPS3), PlanOptions(free_durations=1))
+    assert r.stats["strategy"].startswith("segments")
+    assert min(r.stats["dense_check_margins"].values()) >= -TOL
+    assert r.duration <= results["waypoints"].duration * (1 + 1e-6)
+    tr = r.trajectory
+    for tj in r.waypoint_times[1:-1]:
+        a, _ = tr.flat_derivatives([tj - 1e-9])
+        b, _ = tr.flat_derivatives([tj + 1e-9])
+        scale = np.abs(a).max(axis=(0, 1)) + 1.0
+        assert np.all(np.abs(a - b).max(axis=(0, 1)) <= 1e-3 * scale)
