@@ -67,6 +67,8 @@ class BenchOptions:
         Simulated time (s) of the closed-loop simulation benchmark, default 5 (quick 1).
     flatness_samples : int
         Batch size of the vectorised flatness-map benchmark, default 20000 (quick 2000).
+    flat_free_durations : bool
+        Plan with ``PlanOptions(free_durations=1)`` (per-segment durations), default False.
     """
 
     repeats: int = 3
@@ -77,6 +79,7 @@ class BenchOptions:
     colloc_single_run_after: float = 20.0
     sim_seconds: Optional[float] = None
     flatness_samples: Optional[int] = None
+    flat_free_durations: bool = False
 
     def __post_init__(self) -> None:
         if isinstance(self.repeats, bool) or not isinstance(self.repeats, int) or not (
@@ -181,10 +184,15 @@ def _clear_flat_cache() -> None:
 def _run_once(method: str, mission, opts: BenchOptions) -> dict:
     """One planner call; never raises for solver failures (they are recorded)."""
     if method == "flat":
-        from planner.api import plan
+        from planner.api import PlanOptions, plan
+
+        popts = None
+        if opts.flat_free_durations:
+            extra = dict(getattr(mission, "planner_options", None) or {})
+            popts = PlanOptions().replace(**extra, free_durations=1)
 
         def call():
-            return plan(mission)
+            return plan(mission, popts)
     else:
         from planner.collocation import CollocationOptions, plan_collocation
 

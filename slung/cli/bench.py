@@ -34,6 +34,9 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                    help="simulated time of the closed-loop benchmark (default 5, quick 1)")
     p.add_argument("--flatness-samples", type=int, default=None, metavar="N",
                    help="batch size of the vectorised flatness-map benchmark")
+    p.add_argument("--flat-free-durations", action="store_true",
+                   help="plan min_time with free segment durations "
+                        "(PlanOptions.free_durations = 1)")
 
 
 def _list(text, conv, what):
@@ -66,6 +69,8 @@ def options_from_args(args):
         kw["sim_seconds"] = args.sim_seconds
     if args.flatness_samples is not None:
         kw["flatness_samples"] = args.flatness_samples
+    if getattr(args, "flat_free_durations", False):
+        kw["flat_free_durations"] = True
     return BenchOptions(**kw)
 
 
