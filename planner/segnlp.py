@@ -252,7 +252,13 @@ def _build(st: SegStructure, print_level, max_iter, tol, callback) -> SegSolver:
                             g_blocks["colloc"], n_con, st.n_lp, hess_rest)
     ipopt = dict(_IPOPT_BASE, print_level=print_level, max_iter=max_iter, tol=tol,
                  acceptable_tol=max(tol * 100, 1e-6), acceptable_iter=10,
-                 hessian_approximation="exact", mu_strategy="adaptive")
+                 hessian_approximation="exact", mu_strategy="adaptive",
+                 # measured: Ipopt's gradient-based row scaling divides the sample rows by
+                 # their largest derivative, ~(n_spans/T_i)^k for the k-th derivative rows,
+                 # which hides their violation; unscaled (every row is O(1) at its bound)
+                 # the zig-zag-4 solve takes 72 instead of 156 iterations, and 10 control
+                 # points per segment converge (they did not with the scaling)
+                 nlp_scaling_method="none")
     if st.warm:
         ipopt.update(mu_init=1e-5, bound_push=1e-9, bound_frac=1e-9, slack_bound_push=1e-9,
                      slack_bound_frac=1e-9, max_iter=min(max_iter, 200))
