@@ -26,7 +26,6 @@ import scipy.sparse.linalg
 from dynamics.errors import InvalidInputError
 from dynamics.flatness import params_vector
 
-from .constraints import check_samples
 from .limits import row_parameters
 from .nlp import N_XD
 from .segnlp import SegStructure, get_seg_solver
