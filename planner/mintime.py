@@ -32,7 +32,8 @@ def _min_time_with_times(prob, gram, T_lo, times, progress, stats):
     for _ in range(40):
         tau_wp = _solve_mod()._allocation(prob.pos, times, hi)
         P = prob.min_snap(tau_wp, hi, gram)
-        out = _solve_mod()._solve_allocation(prob, "fixed_time", hi, P, tau_wp, True, progress, stats)
+        out = _solve_mod()._solve_allocation(prob, "fixed_time", hi, P, tau_wp, True, progress,
+                                             stats)
         if out[0] is not None:
             best = (*out, tau_wp)
             break
@@ -43,7 +44,8 @@ def _min_time_with_times(prob, gram, T_lo, times, progress, stats):
         mid = math.sqrt(lo * hi)
         tau_wp = _solve_mod()._allocation(prob.pos, times, mid)
         P = prob.min_snap(tau_wp, mid, gram)
-        out = _solve_mod()._solve_allocation(prob, "fixed_time", mid, P, tau_wp, True, progress, stats)
+        out = _solve_mod()._solve_allocation(prob, "fixed_time", mid, P, tau_wp, True, progress,
+                                             stats)
         if out[0] is not None:
             best, hi = (*out, tau_wp), mid
         else:

@@ -70,7 +70,8 @@ class Structure:
     #: ``((family, rows), ...)`` of the limits table enforced (planner.limits.active_rows)
     rows: tuple
     smoothness_order: int
-    #: "lbfgs", "exact" (exact Lagrangian Hessian assembled per sample, planner.sample_hessian.SampleHessian;
+    #: "lbfgs", "exact" (exact Lagrangian Hessian assembled per sample,
+    #: planner.sample_hessian.SampleHessian;
     #: min_time with 3+ waypoints) or "objective": exact Hessian of the objective only, the
     #: constraints' curvature dropped (fixed_time: an ill-conditioned quadratic that
     #: L-BFGS cannot resolve; the constraints' exact Hessians stall Ipopt, measured)

@@ -147,7 +147,7 @@ def _solve_level(prob, st, T0, P0, weights, progress, stats):
     x0 = np.concatenate([P0.reshape(-1, order="F"), np.ones(st.S)])
     sps = opts.samples_per_span
     res = None
-    for refinement in range(opts.max_refinements + 1):
+    for _refinement in range(opts.max_refinements + 1):
         t0 = time.perf_counter()
         sv, cached = get_seg_solver(st, opts.print_level, opts.max_iter, opts.tol)
         stats["setup_time_s"] += 0.0 if cached else time.perf_counter() - t0
@@ -236,7 +236,8 @@ def plan_min_time_segments(prob, P_glob, T_glob, tau_wp, progress, stats):
             break
         st_n = _refined(st_b, active, opts.samples_per_span)
         Tseg = _durations(traj)
-        P = _fit(prob, st_n, lambda i, sg: _eval_seg(traj, Tseg, i, sg), Tseg)
+        P = _fit(prob, st_n, lambda i, sg, traj=traj, Tseg=Tseg: _eval_seg(traj, Tseg, i, sg),
+                 Tseg)
         out = _solve_level(prob, st_n, Tseg, P, weights, progress, stats)
         stats["levels"].append((st_n.n_tot, out[2]["status"],
                                 out[0] and out[0].duration))
