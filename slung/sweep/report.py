@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from typing import Any
 
 from .sampling import PERTURBATION_FIELDS
@@ -83,15 +82,9 @@ def json_document(result: Any) -> dict:
 
 
 def _atomic_write(path: str, write) -> None:
-    from slung.io.atomic import atomic_target, replace_atomically
+    from slung.io.atomic import write_atomically
 
-    path, tmp = atomic_target(path)
-    try:
-        write(tmp)
-        replace_atomically(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    write_atomically(path, write)
 
 
 def write_json(result: Any, path: str) -> None:
