@@ -169,13 +169,14 @@ def jit_cache_dir() -> str:
 
 
 def _opt_flag() -> str:
-    """gcc optimisation flag of the JIT (``$SLUNG_JIT_OPT``, default ``-O0``).
+    """gcc optimisation flag of the JIT (``$SLUNG_JIT_OPT``, default ``-O1``).
 
-    ``-O0`` compiles the default geometric law in ~0.5 s and runs it ~95x real time at 1 kHz;
-    ``-O1`` takes ~3 s and runs ~165x (measured on the aggressive example): worth it for many
-    flights of one law (``slung sweep`` sets it), not for a single verification.
+    Measured on the aggressive example (hybrid law, computed derivatives, rotor allocation):
+    ``-O1`` compiles in ~3 s and runs ~155x real time at 1 kHz, ``-O0`` compiles in ~0.5 s and
+    runs ~95x. The library is cached on disk (one compile per law and machine), so the
+    default is ``-O1``; ``SLUNG_JIT_OPT=-O0`` suits a one-off flight of a new vehicle.
     """
-    flag = os.environ.get("SLUNG_JIT_OPT", "-O0")
+    flag = os.environ.get("SLUNG_JIT_OPT", "-O1")
     return flag if flag in ("-O0", "-O1", "-O2", "-Os") else "-O0"
 
 

@@ -25,9 +25,9 @@ import numpy as np
 __all__ = ["plan_payload", "load_plan", "run_batch", "MemoReference", "clear_cache"]
 
 #: digest -> keyword arguments of :func:`slung.verify.verify` (per worker process).
-#: A sweep flies the same law thousands of times: compile it with gcc -O1 (measured on the
-#: aggressive example with rotor allocation: 162x real time at 1 kHz against 94x with -O0;
-#: compile 3.1 s instead of 0.5 s, once per machine thanks to the disk cache).
+#: A sweep flies the same law thousands of times: it is compiled with gcc -O1 (the default of
+#: dynamics.simulate.fused._opt_flag; measured on the aggressive example with rotor
+#: allocation: 156x real time at 1 kHz against 95x with -O0).
 os.environ.setdefault("SLUNG_JIT_OPT", "-O1")
 
 _PLANS: "OrderedDict[str, dict]" = OrderedDict()

@@ -149,9 +149,9 @@ class VerifyOptions:
         The MuJoCo model's settings (used with ``engine="mujoco"``).
     jit : bool
         Builtin engine: compile the fused controller + integrator to C (default ``True``;
-        cached on disk, ~1 s the first time for a new vehicle; measured 90x real time at
-        1 kHz for the default law against 17x without; falls back to the casadi VM, with the
-        reason in the report's stats, when no C compiler works).
+        gcc -O1, cached on disk, ~3 s the first time for a new vehicle; measured ~155x real
+        time at 1 kHz for the default law against 17x without; falls back to the casadi VM,
+        with the reason in the report's stats, when no C compiler works).
     """
 
     load_mass_error: float = 0.0
