@@ -13,18 +13,7 @@ Modules listed here must keep their top level light (no casadi/matplotlib
 import): ``slung --help`` imports all of them. Import heavy things inside ``run``.
 
 Errors are one line on stderr, ``slung: error: ...`` (``--debug`` shows the
-traceback), with distinct exit codes (:data:`EXIT_CODES`):
-
-====  ==================================================================
-0     success
-1     unexpected internal error (run again with --debug)
-2     usage error (bad command line)
-3     invalid input: mission, CSV, parameters, options, unwritable output,
-      an engine that cannot be imported (verify --engine mujoco without mujoco)
-4     infeasible mission or solver failure (status and worst violation)
-5     closed-loop verification failed (or its simulation could not run)
-130   interrupted (Ctrl-C); no partial output files
-====  ==================================================================
+traceback), with the distinct exit codes of :mod:`slung.cli.common` (:data:`EXIT_CODES`).
 """
 
 from __future__ import annotations
