@@ -82,22 +82,10 @@ def load_mission(path: str | os.PathLike) -> Mission:
         Missing or unreadable file, not UTF-8, malformed TOML, or any validation
         failure; one line starting with the file path.
     """
+    from .text import read_utf8
+
     p = os.fspath(path)
-    try:
-        with open(p, "rb") as fh:
-            raw = fh.read()
-    except FileNotFoundError:
-        raise MissionError(f"{p}: mission file not found") from None
-    except IsADirectoryError:
-        raise MissionError(f"{p}: is a directory, not a mission file") from None
-    except OSError as exc:
-        raise MissionError(f"{p}: cannot read mission file: {exc.strerror}") from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise MissionError(f"{p}: mission file is not UTF-8 text (byte {exc.start})") from None
-    if text.startswith("\ufeff"):
-        text = text[1:]
+    text = read_utf8(p, "mission file", MissionError)
     stem = os.path.splitext(os.path.basename(p))[0] or "mission"
     return mission_from_toml_string(text, source=p, name=stem)
 

@@ -41,6 +41,7 @@ from .csv_format import (  # noqa: F401 - the format's public names, re-exported
     sidecar_path,
     sidecar_text,
 )
+from .text import read_utf8
 
 __all__ = ["CSV_COLUMNS", "TrajectoryFile", "write_trajectory_files", "read_trajectory_files",
            "write_plan", "sidecar_path"]
@@ -186,19 +187,7 @@ def _write_chunks(csv_path, chunks: Iterable[Mapping[str, Any]],
 # ---------------------------------------------------------------------------
 
 def _read_text(path: str, what: str) -> str:
-    try:
-        with open(path, "rb") as fh:
-            raw = fh.read()
-    except FileNotFoundError:
-        raise TrajectoryFileError(f"{path}: {what} not found") from None
-    except IsADirectoryError:
-        raise TrajectoryFileError(f"{path}: is a directory, not a {what}") from None
-    except OSError as exc:
-        raise TrajectoryFileError(f"{path}: cannot read {what}: {exc.strerror}") from None
-    try:
-        return raw.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise TrajectoryFileError(f"{path}: {what} is not UTF-8 text (byte {exc.start})") from None
+    return read_utf8(path, what, TrajectoryFileError)
 
 
 def _open_csv(path: str, shown: str):
