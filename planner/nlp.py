@@ -9,7 +9,8 @@ Decision variables
 
 Constraints (lbg/ubg carry every mission number, so one cached solver serves any mission
 of the same shape)
-    * rest / velocity conditions at :math:`\tau = 0, 1` (derivatives 0..6 of x_L), the
+    * rest / velocity conditions at :math:`\tau = 0, 1` (derivatives
+      :data:`planner.boundary.END_ORDERS` = 0..5 of x_L: the state, not the moment), the
       interior waypoint positions and (optional) velocities;
     * at every collocation sample, through the flatness map ``flat_map`` (paper Section
       III; eqs. (1), (6), (8)-(10) hold by construction): the rows of the limits table
@@ -34,8 +35,9 @@ import casadi as ca
 import numpy as np
 import scipy.sparse
 
-from dynamics.flatness import N_PARAMS, flatness_function
+from dynamics.flatness import N_PARAMS, N_XL_DERIVS, flatness_function
 
+from .boundary import END_ORDERS, N_END_ROWS
 from .limits import n_parameters, nlp_rows, row_names
 from .progress import ProgressCallback
 from .sample_hessian import SampleHessian
@@ -43,7 +45,7 @@ from .spline import basis_matrix, clamped_uniform_knots, derivative_gram
 
 __all__ = ["Structure", "get_solver", "solve_nlp", "ProgressCallback"]
 
-N_XD = 7     # derivatives 0..6 of x_L
+N_XD = N_XL_DERIVS     # derivatives 0..6 of x_L in a jet (the flatness map's input)
 
 # Ipopt settings: measured on this machine, MUMPS stalls at tiny steps unless
 # mumps_scaling = 0; single-threaded linear algebra is faster on 2 cores.
@@ -201,7 +203,8 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
     w = p[p_layout["w"]]
     c = s / T0
 
-    # boundary rows, normalised (k = 1 carries the velocity, hence the time scale)
+    # boundary rows (planner.boundary.END_ORDERS), normalised (k = 1 carries the velocity,
+    # hence the time scale)
     g_parts, sizes = [], []
 
     def add(name, expr):
@@ -209,7 +212,7 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
         sizes.append((name, expr.numel()))
 
     for side, Bb in (("start", B0), ("goal", B1)):
-        for k in range(N_XD):
+        for k in END_ORDERS:
             row = Bb[k] / np.linalg.norm(Bb[k])
             e = ca.mtimes(_sparse(row[None, :]), P).T
             add(f"{side}_d{k}", e * c if k == 1 else e)
@@ -300,7 +303,7 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
 
 
 def _n_g(st: Structure) -> int:
-    return 2 * N_XD * 3 + 6 * st.n_interior + len(st.con_names()) * st.n_colloc
+    return 2 * N_END_ROWS * 3 + 6 * st.n_interior + len(st.con_names()) * st.n_colloc
 
 
 _SOLVERS: dict = {}

@@ -9,7 +9,8 @@ Decision variables
     variables and every segment's duration is free.
 
 Constraints
-    * rest / velocity conditions at the start and the goal, the waypoint positions at both
+    * rest / velocity conditions at the start and the goal (derivatives
+      :data:`planner.boundary.END_ORDERS` = 0..5 of x_L), the waypoint positions at both
       sides of every join and the (optional) waypoint velocities;
     * C^6 continuity of :math:`x_L` in ``t`` at every join, scaled to stay O(1): with
       :math:`\bar T = \sqrt{T_{0,i} T_{0,i+1}}` and :math:`r = \sqrt{T_{0,i+1}/T_{0,i}}`,
@@ -42,6 +43,7 @@ import scipy.sparse
 
 from dynamics.flatness import N_PARAMS
 
+from .boundary import END_ORDERS, N_END_ROWS
 from .limits import n_parameters, row_names
 from .nlp import _IPOPT_BASE, N_XD, _layout, _point_function, _point_hessian
 from .progress import ProgressCallback
@@ -147,7 +149,7 @@ def _linear_part(st: SegStructure, ends, grams, p_layout, n_p):
         return ca.mtimes(ca.DM(Bk[None, :]), P).T
 
     for side, i, e in (("start", 0, 0), ("goal", S - 1, 1)):
-        for k in range(N_XD):
+        for k in END_ORDERS:
             u, _ = _unit(ends[i][e][k])
             add(f"{side}_d{k}", row(u, Pi[i]) * (s[i] / T0[i] if k == 1 else 1))
     for i in range(S - 1):
@@ -278,7 +280,7 @@ _SOLVERS: dict = {}
 
 
 def _n_g(st: SegStructure) -> int:
-    n_lin = 2 * N_XD * 3 + (st.S - 1) * 3 * (3 + N_XD - 1) + int(st.fixed_time)
+    n_lin = 2 * N_END_ROWS * 3 + (st.S - 1) * 3 * (3 + N_XD - 1) + int(st.fixed_time)
     return n_lin + int(sum(st.seg_samples)) * len(st.con_names())
 
 

@@ -2,8 +2,8 @@ r"""``min_time`` with free segment durations (issue 12): the per-segment NLP pip
 
 1. The initial guess of :mod:`planner.solve` (min-snap global spline through the
    sqrt-distance allocation, slowed until it meets the limits) is projected onto one
-   B-spline per segment (constrained least squares: rest, waypoint and C^6 join rows hold
-   exactly) with :math:`T_{0,i}` its segment durations.
+   B-spline per segment (constrained least squares: rest (:mod:`planner.boundary`),
+   waypoint and C^6 join rows hold exactly) with :math:`T_{0,i}` its segment durations.
 2. :mod:`planner.segnlp` is solved with the exact per-sample Hessian; the collocation grid
    is doubled until the dense check passes (as in the global NLP).
 3. Resolution where the limits bind: the segments whose collocation rows are active get
@@ -26,6 +26,7 @@ import scipy.sparse.linalg
 from dynamics.errors import InvalidInputError
 from dynamics.flatness import params_vector
 
+from .boundary import END_ORDERS, end_values
 from .limits import row_parameters
 from .nlp import N_XD
 from .segnlp import SegStructure, get_seg_solver
@@ -75,14 +76,9 @@ def _bounds(prob, sv, st: SegStructure, T_fixed=None):
         ub.append(np.asarray(v, float))
 
     for i, e, w in ((0, 0, 0), (st.S - 1, 1, len(pos) - 1)):
-        for k in range(N_XD):
-            nr = np.linalg.norm(sv.ends[i][e][k])
-            if k == 0:
-                eq(pos[w] / nr)
-            elif k == 1 and vel[w] is not None:
-                eq(vel[w] / nr)
-            else:
-                eq(np.zeros(3))
+        vals = end_values(pos[w], vel[w])        # physical: the velocity row carries s_i/T0_i
+        for j, k in enumerate(END_ORDERS):
+            eq(vals[j] / np.linalg.norm(sv.ends[i][e][k]))
     for i in range(st.S - 1):
         eq(pos[i + 1] / np.linalg.norm(sv.ends[i][1][0]))
         eq(pos[i + 1] / np.linalg.norm(sv.ends[i + 1][0][0]))

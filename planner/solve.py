@@ -25,6 +25,7 @@ import numpy as np
 from dynamics.errors import InfeasibleError, InvalidInputError, MissionError, SolverError
 from dynamics.flatness import FlatnessMap, params_vector
 
+from .boundary import END_ORDERS, end_values
 from .constraints import ResolvedLimits, check_samples, dense_check, resolve_limits, worst_of
 from .limits import active_rows, row_parameters
 from .mintime import _min_time_cascade, _min_time_with_times  # noqa: E402
@@ -111,6 +112,8 @@ class _Problem:
         self.pos, self.vel, self.times = _waypoint_arrays(mission)
         K = self.pos.shape[0]
         nseg = K - 1
+        # 2 * 7 (not 2 * N_END_ROWS): the spline space is kept from when the ends pinned
+        # derivatives 0..6, so freeing x_L^(6) at the ends only enlarges the feasible set
         n_ctrl = 2 * N_XD + opts.ctrl_per_segment * nseg
         self.structure = Structure(
             degree=opts.degree, n_ctrl=n_ctrl,
@@ -127,17 +130,15 @@ class _Problem:
 
     # linear constraints A P = b(T) shared by the guess and the NLP
     def equality_rows(self, tau_wp, T, extra=()):
+        """Rows of the boundary conditions (planner.boundary), the interior waypoints and
+        the ``extra`` via points ``(tau, x_L)``, normalised: ``A P = b`` in normalised time."""
         d, kn = self.structure.degree, self.knots
         rows, rhs = [], []
         for i, tau in ((0, 0.0), (len(self.pos) - 1, 1.0)):
-            for k in range(N_XD):
+            vals = end_values(self.pos[i], self.vel[i], T)
+            for j, k in enumerate(END_ORDERS):
                 rows.append(basis_matrix(kn, d, [tau], k)[0])
-                if k == 0:
-                    rhs.append(self.pos[i])
-                elif k == 1 and self.vel[i] is not None:
-                    rhs.append(self.vel[i] * T)
-                else:
-                    rhs.append(np.zeros(3))
+                rhs.append(vals[j])
         for i in range(1, len(self.pos) - 1):
             rows.append(basis_matrix(kn, d, [tau_wp[i]], 0)[0])
             rhs.append(self.pos[i])
@@ -254,17 +255,13 @@ def _nlp_input(prob: _Problem, sv, P, T0, tau_wp, mode, fixed_s: bool, gram):
     veh = prob.mission.vehicle
     n, N = st.n_ctrl, st.n_colloc
     d, kn = st.degree, prob.knots
-    # boundary bounds (rows normalised exactly as in nlp._build)
+    # boundary bounds (rows normalised exactly as in nlp._build; the velocity row is
+    # multiplied by the time scale there, so its value is the physical one)
     lb, ub = [], []
     for i, Bb in ((0, sv.B0), (len(prob.pos) - 1, sv.B1)):
-        for k in range(N_XD):
-            nr = np.linalg.norm(Bb[k])
-            if k == 0:
-                v = prob.pos[i] / nr
-            elif k == 1 and prob.vel[i] is not None:
-                v = prob.vel[i] / nr
-            else:
-                v = np.zeros(3)
+        vals = end_values(prob.pos[i], prob.vel[i])
+        for j, k in enumerate(END_ORDERS):
+            v = vals[j] / np.linalg.norm(Bb[k])
             lb.append(v)
             ub.append(v)
     nI = st.n_interior

@@ -16,8 +16,9 @@ yaw_control_points``) and solves, with Ipopt,
 
 subject to every row of the limits table (:mod:`planner.limits`: rotor thrusts, body rate,
 ...) at the constraint samples, :math:`\psi` at the waypoints that give a yaw (the start keeps
-the profile's value), and :math:`\dot\psi = \ddot\psi = 0` at the ends (at rest the body rate
-and its derivative vanish). :math:`M_{z,\max}` is the yaw authority of the rotors at mid-range
+the profile's value), and :math:`\dot\psi = 0` at the ends (at rest the body rate vanishes;
+:math:`\ddot\psi` enters only the moment, an input, and is left free:
+:data:`planner.boundary.YAW_END_ORDERS`). :math:`M_{z,\max}` is the yaw authority of the rotors at mid-range
 thrust (or 1 N m without a rotor model). With a free yaw the body turns with the swinging
 thrust axis instead of holding a heading against it; when yaws are given they are reached with
 the least yaw torque rather than along the smoothstep profile.
@@ -33,6 +34,7 @@ import numpy as np
 
 from dynamics.flatness import flatness_function, params_vector
 
+from .boundary import YAW_END_ORDERS
 from .constraints import dense_check
 from .limits import active_rows, row_parameters
 from .nlp import N_XD, _point_function, _sparse
@@ -74,7 +76,7 @@ def _equalities(mission, traj, waypoint_times, knots, d):
     T = traj.duration
     wps = mission.waypoints
     psi0 = float(traj.flat_derivatives([0.0])[1][0, 0])
-    rows = [(0, 0.0, psi0), (1, 0.0, 0.0), (2, 0.0, 0.0), (1, 1.0, 0.0), (2, 1.0, 0.0)]
+    rows = [(0, 0.0, psi0)] + [(k, tau, 0.0) for tau in (0.0, 1.0) for k in YAW_END_ORDERS]
     for i, (w, t) in enumerate(zip(wps, waypoint_times, strict=True)):
         if w.yaw is not None and i > 0:
             rows.append((0, min(max(t / T, 0.0), 1.0), float(w.yaw)))
