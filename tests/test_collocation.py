@@ -122,20 +122,31 @@ def test_rest_to_rest_min_time(r2r):
     assert min(r2r.stats["dense_check_margins"].values()) < 0.01
 
 
+#: The collocation fixes the moment M = 0 at its rest nodes (its inputs are states, continuous
+#: in time, and its objective penalises their rates) while the flat planner lets x_L^(6), hence
+#: M, step at a rest end (planner.boundary, issue 11 "Rest"). On the default 12-interval mesh
+#: the collocation ramps M up over the first interval: measured 2.035 s against the flat
+#: 1.802 s (+13 %; 2.037 s when the flat ends also pinned x_L^(6)); at 24 intervals it is
+#: 1.801 s (but ~700 Ipopt iterations, 27 s CPU), with M free at its rest nodes 1.710 s at
+#: 12 intervals (681 iterations, and an 8-interval 1 m move no longer converges).
+COARSE_MESH_GAP = 1.15
+
+
 def test_min_time_matches_or_beats_flat(r2r):
-    """The full-state NLP contains every flat-spline trajectory (up to the mesh resolution), so
-    started from the flat plan its min-time duration can be shorter than the flat planner's
-    but not notably longer (3 %: what the default 12-interval mesh loses in representing the
-    flat trajectory -- measured 0.3 % -- plus the regulariser). With the built-in guess it is
-    within a few % of the flat duration too."""
+    """The full-state NLP contains every flat-spline trajectory whose moment vanishes at the
+    rest ends (up to the mesh resolution), so started from the flat plan its min-time duration
+    is no longer than from its built-in guess; the flat optimum steps the moment at the ends,
+    which the collocation cannot, so on the coarse default mesh it is longer, by at most
+    :data:`COARSE_MESH_GAP` (and not shorter: a flat planner that pinned x_L^(6) at the ends
+    again would fail here, measured 2.037 > 2.035 s)."""
     from planner.api import plan
 
     m = _mission(REST_TO_REST)
     flat = plan(m)
     polished = plan_collocation(m, initial_guess=flat)
     assert polished.success
-    assert polished.duration <= 1.03 * flat.duration
-    assert r2r.duration <= 1.05 * flat.duration
+    assert polished.duration <= r2r.duration * (1 + 1e-3)
+    assert flat.duration <= r2r.duration <= COARSE_MESH_GAP * flat.duration
     _assert_constraints(polished)
     # and it is a real manoeuvre: >= the bang-bang bound 2 sqrt(d/a_max) with the planned
     # thrust's largest horizontal acceleration (f_max/(m_Q+m_L)) (loose physical bound)

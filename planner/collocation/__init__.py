@@ -47,8 +47,13 @@ Objectives
     linear-in-input problem.  The min-time optimum has bang-bang-like arcs, so the collocated
     duration depends on the mesh far more than on ``w``: on the ``rest_to_rest`` example it is
     2.035 s at 12, 1.800 s at 24, 1.721 s at 48 and 1.706 s at 96 intervals (measured; see
-    ``benchmarks`` "mesh study"), against 2.029 s for the flat spline planner, whose duration is
-    bounded by its spline space rather than by the physics.
+    ``benchmarks`` "mesh study"), against 1.802 s for the flat spline planner, whose duration is
+    bounded by its spline space rather than by the physics, and which lets the moment step at
+    a rest end (:mod:`planner.boundary`; 2.037 s when it pinned x_L^(6) there).  Here the
+    moment is a state (continuous, its rate penalised) and a rest node fixes ``M = 0``: on the
+    12-interval mesh it ramps up over the first interval.  Freeing ``M`` at the rest nodes was
+    measured: 1.710 s at 12 intervals but 681 instead of 26 Ipopt iterations, and an
+    8-interval 1 m move no longer converged in 1000.
 ``fixed_time``
     :math:`\min\ \int_0^T (\dot f/s_f)^2 + |\dot M/s_M|^2\,dt` with :math:`\sum_s T_s = T`.
     The flat planner minimises :math:`\int |x_L^{(4)}|^2 dt` (snap).  In full-state terms the

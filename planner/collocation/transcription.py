@@ -242,6 +242,9 @@ def _fix_rest(lbY: np.ndarray, ubY: np.ndarray, w, col: int, psi: float, f_hover
               full: bool) -> None:
     """Fix the node ``col`` to rest at waypoint ``w`` (hanging cable, hover thrust, yaw ``psi``).
 
+    The state as in the flat planner (:mod:`planner.boundary`) plus ``M = 0``: the inputs are
+    states here, continuous in time (see :mod:`planner.collocation` for the measured cost of
+    leaving ``M`` free at a rest node, as the flat planner does).
     ``full`` fixes the whole state (the start); otherwise only the independent components of
     ``q``, ``omega`` and ``quat`` are fixed (their norms and ``omega . q`` are conserved, see
     :mod:`planner.collocation`) and the yaw is a constraint row (:func:`_yaw_rows`).
