@@ -2,7 +2,7 @@
 
 The sweeps run for real: a LocalCluster of 2 (and 1) worker processes started by the CLI,
 and an existing cluster (``dask scheduler`` + ``dask worker`` subprocesses on 127.0.0.1).
-The plan is rest_to_rest (2.04 s of flight, ~0.1 s per flight with the compiled simulator).
+The plan is rest_to_rest (1.91 s of flight, ~0.1 s per flight with the compiled simulator).
 """
 
 from __future__ import annotations
@@ -316,7 +316,8 @@ def test_batch_planning_on_an_existing_scheduler(plan_csv, dask_cluster, tmp_pat
     lines = _error_lines(r.stderr)
     assert len(lines) == 2
     assert "bad.toml" in lines[0] and "weak.toml: infeasible: hover thrust" in lines[1]
-    assert "hop: duration 2.0" in r.stdout
+    duration = json.loads(plan_csv.with_suffix(".json").read_text())["duration"]
+    assert f"hop: duration {duration:.4f} s" in r.stdout
     assert sorted(p.name for p in out.iterdir()) == ["hop.csv", "hop.json"]   # nothing else
     assert (out / "hop.csv").read_bytes() == plan_csv.read_bytes()            # = slung plan
 
