@@ -38,7 +38,7 @@ def plan(mission, options: PlanOptions | None = None, *, progress=None) -> PlanR
     with interruptible():
         res = _solve.plan(mission, options, progress=progress)
         opts = res.options
-        if opts.yaw == "profile":
+        if opts.yaw != "min_torque":      # "joint": planned inside the NLP already
             return res
         from .yaw import plan_yaw
 

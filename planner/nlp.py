@@ -5,7 +5,13 @@ Decision variables
     B-spline in normalised time :math:`\tau = t/T`, and the time scale
     :math:`s = T_0 / T` (``T_0`` a parameter: the initial/fixed duration), so that
     :math:`x_L^{(k)}(t) = (s/T_0)^k\, B^{(k)}(\tau) P` is polynomial in the variables
-    (no division by the duration anywhere).
+    (no division by the duration anywhere). With ``Structure.yaw`` (``PlanOptions(yaw=
+    "joint")``) also the yaw spline's control points :math:`y \in R^n` (rad, same knots):
+    ``x = (vec(P), y, s)`` and :math:`\psi^{(k)}(t) = (s/T_0)^k B^{(k)}(\tau) y`
+    (the yaw is a flat output, Section III: it enters eqs. (9)-(10) through
+    :math:`b_{1d} = (\cos\psi, \sin\psi, 0)`), with rows :math:`\psi(0)`,
+    :math:`\psi'(0), \psi''(0), \psi'(1), \psi''(1)`, :math:`\psi(1)` and
+    :math:`\psi(\tau_i)` at the interior waypoints (bounds: the given yaws or free).
 
 Constraints (lbg/ubg carry every mission number, so one cached solver serves any mission
 of the same shape)
@@ -21,7 +27,9 @@ Objective
     \mathrm{tr}(P^T G_r P)`, where :math:`T^{1-2r}\,\mathrm{tr}(P^T G_r P) =
     \int_0^T \|x_L^{(r)}\|^2 dt` and :math:`\nu` normalises by the initial guess. ``min_time``
     uses :math:`(w_T, w_p, w_\tau) = (1, 0, \epsilon)`; ``fixed_time`` fixes ``s = 1`` and
-    uses ``(0, 1, 0)``.
+    uses ``(0, 1, 0)``. With the yaw free, ``+ w_\psi\, y^T G_2 y`` (the normalised
+    yaw-acceleration integral :math:`\int_0^1 (d^2\psi/d\tau^2)^2 d\tau`, a small
+    regulariser: :data:`YAW_SMOOTH_WEIGHT`).
 """
 
 from __future__ import annotations
@@ -41,9 +49,14 @@ from .progress import ProgressCallback
 from .sample_hessian import SampleHessian
 from .spline import basis_matrix, clamped_uniform_knots, derivative_gram
 
-__all__ = ["Structure", "get_solver", "solve_nlp", "ProgressCallback"]
+__all__ = ["Structure", "get_solver", "solve_nlp", "ProgressCallback", "split_x", "join_x"]
 
 N_XD = 7     # derivatives 0..6 of x_L
+N_YD = 3     # derivatives 0..2 of psi (the flatness map reads psi, psi', psi'')
+
+#: Weight of the yaw-acceleration regulariser of the joint yaw (relative to the normalised
+#: duration 1/s or the normalised smoothness; a 1 rad rest-to-rest turn costs >= 12 of it).
+YAW_SMOOTH_WEIGHT = 1e-4
 
 # Ipopt settings: measured on this machine, MUMPS stalls at tiny steps unless
 # mumps_scaling = 0; single-threaded linear algebra is faster on 2 cores.
@@ -76,6 +89,13 @@ class Structure:
     #: constraints' curvature dropped (fixed_time: an ill-conditioned quadratic that
     #: L-BFGS cannot resolve; the constraints' exact Hessians stall Ipopt, measured)
     hessian: str = "lbfgs"
+    #: the yaw spline's control points are decision variables (``PlanOptions(yaw="joint")``)
+    yaw: bool = False
+
+    @property
+    def n_x(self) -> int:
+        """Number of decision variables: ``(vec P, [y], s)``."""
+        return (4 if self.yaw else 3) * self.n_ctrl + 1
 
     @property
     def knots(self) -> np.ndarray:
@@ -95,15 +115,23 @@ class Structure:
         return row_names(self.rows)
 
 
+def _jet_vars(Ytau, c, Ptau, yaw: bool):
+    """The variables a sample's derivatives are taken with: ``z = (vec Y, c[, psi_tau])``
+    (22 entries, 25 with the yaw jet)."""
+    return ca.vertcat(ca.vec(Ytau), c, *([ca.vec(Ptau)] if yaw else []))
+
+
 @lru_cache(maxsize=32)
-def _point_function(rows: tuple) -> ca.Function:
+def _point_function(rows: tuple, yaw: bool = False) -> ca.Function:
     """Per-sample constraint vector and its Jacobian, as SX Functions.
 
     Inputs are the jet in normalised time ``Y`` (3x7, column k = d^k x_L / dtau^k), the yaw
-    jet in normalised time (1x3), the time scale ``c = 1/T`` (so x_L^(k) = c^k Y_k), the
+    jet in normalised time (1x3), the time scale ``c = 1/T`` (so x_L^(k) = c^k Y_k and
+    psi^(k) = c^k psi_tau_k), the
     vehicle vector and the limit parameters ``lp`` (bounds' scales, obstacle centres, the
     inverse mixer: :func:`planner.limits.row_parameters`); every row is O(1) at its limit.
-    Returns ``(point, point_jac)``: ``point_jac`` gives ``[g, dg/d(vec Y, c)]``.
+    Returns ``(point, point_jac)``: ``point_jac`` gives ``[g, dg/dz]`` with
+    ``z = (vec Y, c)``, or ``(vec Y, c, psi_tau)`` with ``yaw`` (a joint yaw).
     """
     Ytau = ca.SX.sym("Y", 3, N_XD)
     Ptau = ca.SX.sym("psi_tau", 1, 3)
@@ -117,14 +145,15 @@ def _point_function(rows: tuple) -> ca.Function:
     ins = [Ytau, Ptau, c, p, lp]
     names = ["Y", "psi_tau", "c", "p", "lp"]
     point = ca.Function("plan_point", ins, [gv], names, ["g"], {"cse": True})
-    jac = ca.jacobian(gv, ca.vertcat(ca.vec(Ytau), c))
+    jac = ca.jacobian(gv, _jet_vars(Ytau, c, Ptau, yaw))
     point_jac = ca.Function("plan_point_jac", ins, [gv, jac], names, ["g", "jac"], {"cse": True})
     return point, point_jac
 
 
 @lru_cache(maxsize=32)
-def _point_hessian(rows: tuple) -> ca.Function:
-    """Hessian of ``lam . g`` (one sample) with respect to ``z = (vec Y, c)``, 22 x 22.
+def _point_hessian(rows: tuple, yaw: bool = False) -> ca.Function:
+    """Hessian of ``lam . g`` (one sample) with respect to ``z = (vec Y, c)``, 22 x 22, or
+    ``z = (vec Y, c, psi_tau)``, 25 x 25, with ``yaw``.
 
     Same inputs as :func:`_point_function` plus the sample's multipliers ``lam``.
     """
@@ -132,8 +161,8 @@ def _point_hessian(rows: tuple) -> ca.Function:
     ins = [ca.SX.sym(point.name_in(i), point.sparsity_in(i)) for i in range(point.n_in())]
     lam = ca.SX.sym("lam", point.size1_out(0))
     gv = point(*ins)
-    z = ca.vertcat(ca.vec(ins[0]), ins[2])
-    H = ca.densify(ca.hessian(ca.dot(lam, gv), z)[0])   # dense: buffers are read as (22, 22)
+    z = _jet_vars(ins[0], ins[2], ins[1], yaw)
+    H = ca.densify(ca.hessian(ca.dot(lam, gv), z)[0])   # dense: buffers are read as (nz, nz)
     return ca.Function("plan_point_hess", ins + [lam], [H],
                        [point.name_in(i) for i in range(point.n_in())] + ["lam"], ["H"],
                        {"cse": True})
@@ -192,10 +221,11 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
     p_layout = _layout([("veh", N_PARAMS), ("T0", 1), ("w", 3), ("psi", 3 * N),
                         ("Wpos", nI * n), ("Wvel", nI * n), ("lp", n_lp)])
     n_p = sum(sl.stop - sl.start for sl in p_layout.values())
-    x = ca.MX.sym("x", 3 * n + 1)
+    x = ca.MX.sym("x", st.n_x)
     p = ca.MX.sym("p", n_p)
     P = ca.reshape(x[:3 * n], n, 3)
-    s = x[3 * n]
+    cy = x[3 * n:4 * n] if st.yaw else None                          # yaw control points
+    s = x[st.n_x - 1]
     veh = p[p_layout["veh"]]
     T0 = p[p_layout["T0"]]
     w = p[p_layout["w"]]
@@ -218,15 +248,27 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
         Wvel = ca.reshape(p[p_layout["Wvel"]], nI, n)
         add("wp_pos", ca.vec(ca.mtimes(Wpos, P).T))
         add("wp_vel", ca.vec(ca.mtimes(Wvel, P).T) * c)
+    if st.yaw:
+        # psi, psi', psi'' at both ends (tau-derivative rows normalised; the derivatives'
+        # bounds are 0, so no time scale), psi at the interior waypoints
+        for side, Bb in (("yaw_start", B0), ("yaw_goal", B1)):
+            rows = Bb[:N_YD] / np.linalg.norm(Bb[:N_YD], axis=1, keepdims=True)
+            add(side, ca.mtimes(_sparse(rows), cy))
+        if nI:
+            add("wp_yaw", ca.mtimes(Wpos, cy))
 
     g_lin = ca.vertcat(*g_parts)
 
     # collocation: rows of Bs ordered (sample j, derivative k) -> columns of the 3 x 7N jet
     Bs = np.transpose(Bstack, (1, 0, 2)).reshape(N * N_XD, n)
     Yin = ca.mtimes(_sparse(Bs), P).T                                 # 3 x 7N (tau jets)
-    psi = ca.reshape(p[p_layout["psi"]], 1, 3 * N)                    # tau yaw jets
+    if st.yaw:
+        Bys = np.transpose(Bstack[:N_YD], (1, 0, 2)).reshape(N * N_YD, n)
+        psi = ca.mtimes(_sparse(Bys), cy).T                           # 1 x 3N tau yaw jets
+    else:
+        psi = ca.reshape(p[p_layout["psi"]], 1, 3 * N)                # tau yaw jets
     lp = p[p_layout["lp"]]
-    point, point_jac = _point_function(st.rows)
+    point, point_jac = _point_function(st.rows, st.yaw)
     args = (Yin, psi, ca.repmat(c, 1, N), ca.repmat(veh, 1, N), ca.repmat(lp, 1, N))
     gc = point.map(N, "serial")(*args)                                # n_con x N
     add("colloc", ca.vec(gc))
@@ -236,17 +278,24 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
     # Jacobian by the chain rule through the per-sample Jacobians: the generic sparse
     # Jacobian needs one sweep of the whole graph per colour (~25); this needs one pass.
     n_con = len(st.con_names())
-    gcj, Jm = point_jac.map(N, "serial")(*args)                       # Jm: n_con x 22N
+    nz = 22 + (N_YD if st.yaw else 0)                                 # (vec Y, c[, psi])
+    gcj, Jm = point_jac.map(N, "serial")(*args)                       # Jm: n_con x nz N
     cols = []
     Es = [_sparse(np.repeat(Bstack[k], n_con, axis=0)) for k in range(N_XD)]  # (N n_con) x n
-    for a in range(3):
+
+    def chain(first, n_k):
         acc = None
-        for k in range(N_XD):
-            m = ca.vec(Jm[:, list(range(a + 3 * k, 22 * N, 22))])       # (j, con) order
+        for k in range(n_k):
+            m = ca.vec(Jm[:, list(range(first(k), nz * N, nz))])       # (j, con) order
             term = ca.mtimes(ca.diag(m), Es[k])
             acc = term if acc is None else acc + term
-        cols.append(acc)
-    cols.append(ca.vec(Jm[:, list(range(21, 22 * N, 22))]) / T0)
+        return acc
+
+    for a in range(3):
+        cols.append(chain(lambda k, a=a: a + 3 * k, N_XD))
+    if st.yaw:
+        cols.append(chain(lambda k: 22 + k, N_YD))
+    cols.append(ca.vec(Jm[:, list(range(21, nz * N, nz))]) / T0)
     jac_colloc = ca.horzcat(*cols)
     jac_lin = ca.jacobian(g_lin, x)
     jac_g = ca.Function("nlp_jac_g", [x, p], [ca.vertcat(g_lin, ca.vec(gcj)),
@@ -256,6 +305,9 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
     quad = ca.sum1(ca.sum2(P * ca.mtimes(_sparse(G), P)))
     r = st.smoothness_order
     J = w[0] / s + w[1] * s ** (2 * r - 1) * quad + w[2] * quad
+    if st.yaw:
+        G2 = derivative_gram(knots, d, 2)
+        J = J + YAW_SMOOTH_WEIGHT * ca.dot(cy, ca.mtimes(_sparse(G2), cy))
 
     opts = {"ipopt": dict(_IPOPT_BASE, print_level=print_level, max_iter=max_iter, tol=tol,
                           acceptable_tol=max(tol * 100, 1e-6), acceptable_iter=10),
@@ -277,9 +329,9 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
         hess_rest = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [ca.triu(H)],
                                 ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
         if st.hessian == "exact":
-            hess_cb = SampleHessian([Bstack], st.degree, _point_hessian(st.rows), p_layout,
-                                    n_p, g.numel(), g_blocks["colloc"], n_con, st.n_lp,
-                                    hess_rest)
+            hess_cb = SampleHessian([Bstack], st.degree, _point_hessian(st.rows, st.yaw),
+                                    p_layout, n_p, g.numel(), g_blocks["colloc"], n_con,
+                                    st.n_lp, hess_rest, yaw=st.yaw)
             opts["hess_lag"] = hess_cb
         else:
             opts["hess_lag"] = hess_rest
@@ -293,14 +345,15 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
         opts["iteration_callback"] = callback
         opts["iteration_callback_ignore_errors"] = True
     solver = ca.nlpsol("slung_plan", "ipopt", {"x": x, "p": p, "f": J, "g": g}, opts)
-    sv = _Solver(st, solver, 3 * n + 1, n_p, g.numel(), g_blocks, p_layout,
+    sv = _Solver(st, solver, st.n_x, n_p, g.numel(), g_blocks, p_layout,
                  time.perf_counter() - t0, G, B0, B1, Bstack)
     sv.hess_cb = hess_cb          # keep the Python callback alive as long as the solver
     return sv
 
 
 def _n_g(st: Structure) -> int:
-    return 2 * N_XD * 3 + 6 * st.n_interior + len(st.con_names()) * st.n_colloc
+    n_yaw = (2 * N_YD + st.n_interior) if st.yaw else 0
+    return 2 * N_XD * 3 + 6 * st.n_interior + n_yaw + len(st.con_names()) * st.n_colloc
 
 
 _SOLVERS: dict = {}
@@ -316,7 +369,7 @@ def get_solver(st: Structure, print_level: int, max_iter: int, tol: float,
     key = (st, print_level, max_iter, tol)
     if key in _SOLVERS:
         return _SOLVERS[key], True
-    cb = ProgressCallback(3 * st.n_ctrl + 1, _n_g(st))
+    cb = ProgressCallback(st.n_x, _n_g(st))
     sv = _build(st, print_level, max_iter, tol, cb)
     sv.callback = cb
     _SOLVERS[key] = sv
@@ -355,6 +408,22 @@ def pack_params(sv: _Solver, inp: NLPInput) -> np.ndarray:
         p[lay["Wpos"]] = np.asarray(inp.Wpos, dtype=float).reshape(-1, order="F")
         p[lay["Wvel"]] = np.asarray(inp.Wvel, dtype=float).reshape(-1, order="F")
     return p
+
+
+def split_x(st: Structure, x) -> tuple[np.ndarray, np.ndarray | None, float]:
+    """``(P (n, 3), yaw control points (n,) or None, s)`` from the NLP variables ``x``."""
+    x = np.asarray(x, dtype=float)
+    n = st.n_ctrl
+    return (x[:3 * n].reshape(n, 3, order="F"), x[3 * n:4 * n].copy() if st.yaw else None,
+            float(x[st.n_x - 1]))
+
+
+def join_x(st: Structure, P, cy, s) -> np.ndarray:
+    """Inverse of :func:`split_x` (``cy`` ignored unless ``st.yaw``)."""
+    parts = [np.asarray(P, dtype=float).reshape(-1, order="F")]
+    if st.yaw:
+        parts.append(np.asarray(cy, dtype=float).reshape(-1))
+    return np.concatenate(parts + [[float(s)]])
 
 
 def solve_nlp(sv: _Solver, inp: NLPInput, progress=None) -> dict:

@@ -13,7 +13,7 @@ __all__ = ["PlanOptions"]
 _LINEAR_SOLVERS = ("mumps",)
 
 #: Allowed ``PlanOptions.yaw`` (see :mod:`planner.yaw`).
-YAW_MODES = ("profile", "min_torque")
+YAW_MODES = ("profile", "min_torque", "joint")
 
 
 def validated_replace(options, changes: dict):
@@ -87,11 +87,15 @@ class PlanOptions:
         Clearance (m) added to every obstacle radius, default 0.05.
     duration_guess_factor : float
         The initial guess uses this multiple of the conservative duration, default 1.0.
-    yaw : {"profile", "min_torque"}
+    yaw : {"profile", "min_torque", "joint"}
         ``"profile"`` (default): the C^2 smoothstep through the waypoint yaws (constant when
         none is given); ``"min_torque"``: after the load path is planned, the yaw is planned as
         a spline for the least yaw torque under every limit (:mod:`planner.yaw`; measured on
-        waypoints_3d with rotor limits: max |M_z| 0.064 -> 0.045 N m, +4 s).
+        waypoints_3d with rotor limits: max |M_z| 0.064 -> 0.045 N m, +4 s); ``"joint"``: the
+        yaw spline is planned together with the load path in the one NLP
+        (:mod:`planner.yaw_joint`: free where no waypoint gives a yaw, the given yaws met
+        exactly), so the body may turn to keep the yaw moment and the rotor thrusts inside
+        their limits instead of the load slowing down. Not with ``free_durations = 1``.
     free_durations : int
         1: free-duration ``min_time`` first tries the per-segment NLP
         (:mod:`planner.segsolve`: one B-spline and one time scale per waypoint segment, so
@@ -188,6 +192,9 @@ class PlanOptions:
                f"option free_durations must be 0 or 1, got {self.free_durations}")
         _check(0 <= self.resolution_levels <= 4,
                f"option resolution_levels must be in 0..4, got {self.resolution_levels}")
+        _check(not (self.yaw == "joint" and self.free_durations),
+               "option yaw = 'joint' cannot be combined with free_durations = 1 (the "
+               "per-segment NLP has no yaw variables); use one of them")
 
     def replace(self, **changes) -> "PlanOptions":
         """A validated copy with some options changed (unknown names raise)."""

@@ -11,6 +11,11 @@ SX Function over the flatness map, paper Section III). The sum is formed in nump
 ``(3(d+1)+1)^2`` local blocks and scattered into a fixed (block-banded) sparsity: one pass per
 iteration, cost linear in the number of samples. Clipping each :math:`H_j` to its PSD part
 was tried earlier and is slower (linear convergence).
+
+With ``yaw=True`` (the joint yaw of :mod:`planner.nlp`, one segment) the variables are
+``x = (vec P, y, s)`` with ``y`` the yaw spline's control points, the sample jet is
+:math:`z_j = (\mathrm{vec}\,Y_j, s/T_0, \psi_{\tau,j})` (25 entries: the yaw and its two
+tau-derivatives :math:`B^{(k)}(\tau_j) y`) and the local blocks are ``(4(d+1)+1)^2``.
 """
 
 from __future__ import annotations
@@ -41,9 +46,12 @@ def segment_bases(blocks):
     return Bs, seg_of
 
 
-def _local_maps(blocks, degree):
-    """Per-sample local maps ``A`` (N, 22, 3w+1) and global variable indices (N, 3w+1)."""
+def _local_maps(blocks, degree, yaw=False):
+    """Per-sample local maps ``A`` (N, nz, nc w+1) and global variable indices (N, nc w+1):
+    ``nc = 3`` coordinates and ``nz = 22`` (jet, time scale), or with ``yaw`` ``nc = 4``
+    (the yaw control points after the load's) and ``nz = 25`` (the yaw jet last)."""
     w = degree + 1
+    nc, n_z = (4, 25) if yaw else (3, 22)
     n_tot = sum(B.shape[2] for B in blocks)
     A_all, g_all = [], []
     off = 0
@@ -54,13 +62,16 @@ def _local_maps(blocks, degree):
         i0 = np.minimum(i0, n - w)
         for j in range(N):
             assert not np.any(nz[j, :i0[j]]) and not np.any(nz[j, i0[j] + w:])
-        A = np.zeros((N, 22, 3 * w + 1))
+        A = np.zeros((N, n_z, nc * w + 1))
         for k in range(N_XD):
             rows = np.take_along_axis(Bst[k], i0[:, None] + np.arange(w)[None, :], axis=1)
             for a in range(3):
                 A[:, a + 3 * k, a * w:(a + 1) * w] = rows
+            if yaw and k < 3:
+                A[:, 22 + k, 3 * w:4 * w] = rows
         gidx = np.concatenate([(off + i0[:, None] + np.arange(w)[None, :] + n_tot * a)
-                               for a in range(3)] + [np.full((N, 1), 3 * n_tot + i)], axis=1)
+                               for a in range(nc)] + [np.full((N, 1), nc * n_tot + i)],
+                              axis=1)
         A_all.append(A)
         g_all.append(gidx)
         off += n
@@ -74,18 +85,23 @@ class SampleHessian(ca.Callback):
     Hessian Function (:func:`planner.nlp._point_hessian`), ``p_layout`` with slices ``veh``,
     ``T0`` (one per segment), ``psi`` and ``lp``; ``colloc`` the slice of the collocation
     multipliers in ``lam_g``; ``hess_rest`` the triu Hessian of the objective and the
-    non-sample rows (same inputs as Ipopt's).
+    non-sample rows (same inputs as Ipopt's); ``yaw``: the yaw control points are variables
+    (``point_hessian`` then differentiates the yaw jet too, 25 x 25).
     """
 
     def __init__(self, blocks, degree, point_hessian, p_layout, n_p, n_g, colloc, n_con,
-                 n_lp, hess_rest):
+                 n_lp, hess_rest, yaw=False):
         ca.Callback.__init__(self)
         self.Bs_sparse, self.seg_of = segment_bases(blocks)
-        self.A, gidx, n_tot = _local_maps(blocks, degree)
+        self.yaw = bool(yaw)
+        self.nc, self.nz = (4, 25) if self.yaw else (3, 22)
+        if self.yaw:
+            self.Bys_sparse, _ = segment_bases([B[:3] for B in blocks])
+        self.A, gidx, n_tot = _local_maps(blocks, degree, self.yaw)
         self.n_tot, self.S = n_tot, len(blocks)
         self.N = self.A.shape[0]
         self.n_con, self.n_lp = n_con, n_lp
-        self.n_x = 3 * n_tot + self.S
+        self.n_x = self.nc * n_tot + self.S
         self.n_p, self.n_g = n_p, n_g
         self.p_layout, self.colloc = p_layout, colloc
         iu = np.triu_indices(self.A.shape[2])
@@ -133,7 +149,7 @@ class SampleHessian(ca.Callback):
         self._in = [np.zeros(3 * N_XD * N), np.zeros(3 * N), np.zeros(N),
                     np.zeros(N_PARAMS * N), np.zeros(self.n_lp * N),
                     np.zeros(self.n_con * N)]
-        self._H = np.zeros(22 * 22 * N)
+        self._H = np.zeros(self.nz * self.nz * N)
         buf, self._hev = self.hmap.buffer()
         for i, v in enumerate(self._in):
             buf.set_arg(i, memoryview(v))
@@ -159,18 +175,21 @@ class SampleHessian(ca.Callback):
         n, N, lay = self.n_tot, self.N, self.p_layout
         P = x[:3 * n].reshape(n, 3, order="F")
         T0 = np.asarray(p[lay["T0"]], dtype=float)[self.seg_of]
-        s = x[3 * n:][self.seg_of]
+        s = x[self.nc * n:][self.seg_of]
         Y, psi, cc, veh, lpv, lam = self._in
         Y[:] = (self.Bs_sparse @ P).ravel()      # column-major 3 x 7N jets: (j, k) columns
+        if self.yaw:
+            psi[:] = self.Bys_sparse @ x[3 * n:4 * n]           # 1 x 3N yaw jets, (j, k)
         if self._p_last is None or not np.array_equal(self._p_last, p):
-            psi[:] = p[lay["psi"]]
+            if not self.yaw:
+                psi[:] = p[lay["psi"]]
             veh[:] = np.tile(p[lay["veh"]], N)
             lpv[:] = np.tile(p[lay["lp"]], N)
             self._p_last = p.copy()
         cc[:] = s / T0
         lam[:] = lam_g[self.colloc]
         self._hev()
-        H = self._H.reshape(N, 22, 22)                           # H_j (symmetric)
+        H = self._H.reshape(N, self.nz, self.nz)                 # H_j (symmetric)
         A = self.A.copy()
         A[:, 21, -1] = 1.0 / T0
         Hl = np.transpose(A, (0, 2, 1)) @ H @ A

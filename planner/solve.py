@@ -4,9 +4,10 @@ See :func:`plan`. The load path is one clamped B-spline in normalised time
 :math:`\tau = t/T` through all waypoints; the waypoints' normalised passage times are
 fixed ratios (from the square roots of the segment lengths, the time scaling of an
 acceleration-limited move, or from the waypoints' own times when given) and the total
-duration ``T`` is a variable (``min_time``) or fixed (``fixed_time``). Yaw is not
-optimised: it is held at the waypoint yaws (0 when none is given; a missing yaw repeats the
-previous one) with a C^2 quintic-smoothstep transition between waypoints.
+duration ``T`` is a variable (``min_time``) or fixed (``fixed_time``). By default the yaw is
+not optimised: it is held at the waypoint yaws (0 when none is given; a missing yaw repeats the
+previous one) with a C^2 quintic-smoothstep transition between waypoints; with
+``PlanOptions(yaw="joint")`` it is a spline planned in the same NLP (:mod:`planner.yaw_joint`).
 
 ``min_time`` without waypoint times tries strategies in a fixed order
 (:func:`_min_time_attempts`: the exact per-sample Lagrangian Hessian first for 3+
@@ -28,12 +29,13 @@ from dynamics.flatness import FlatnessMap, params_vector
 from .constraints import ResolvedLimits, check_samples, dense_check, resolve_limits, worst_of
 from .limits import active_rows, row_parameters
 from .mintime import _min_time_cascade, _min_time_with_times  # noqa: E402
-from .nlp import N_XD, NLPInput, Structure, get_solver, solve_nlp
+from .nlp import N_XD, NLPInput, Structure, get_solver, join_x, solve_nlp, split_x
 from .options import PlanOptions
 from .prechecks import _min_duration_bound, _prechecks
 from .result import PlanResult
 from .spline import basis_matrix, derivative_gram, yaw_profile
 from .trajectory import FlatTrajectory
+from .yaw_joint import joint_yaw, yaw_bounds, yaw_guess
 
 __all__ = ["plan"]
 
@@ -117,7 +119,8 @@ class _Problem:
             n_colloc=samples_per_span * (n_ctrl - opts.degree) + 1, n_interior=K - 2,
             rows=active_rows(lim),
             smoothness_order=int(mission.objective.smoothness_order),
-            hessian="objective" if _fixed_duration(mission) is not None else hessian)
+            hessian="objective" if _fixed_duration(mission) is not None else hessian,
+            yaw=joint_yaw(opts))
         self.knots = self.structure.knots
         self.yaw = _yaw_values(mission)
         self.fmap = FlatnessMap(mission.vehicle)
@@ -169,9 +172,15 @@ class _Problem:
         traj = self.trajectory(P, T, tau_wp)
         return self.fmap.at(traj, np.asarray(tau) * T), traj
 
-    def trajectory(self, P, T, tau_wp):
+    def trajectory(self, P, T, tau_wp, cy=None):
+        """The plan; with yaw control points ``cy`` (joint yaw) the yaw is that spline."""
+        if cy is None:
+            return FlatTrajectory(duration=T, degree=self.structure.degree, knots=self.knots,
+                                  control_points=P, yaw_breaks=tau_wp, yaw_values=self.yaw)
+        B = basis_matrix(self.knots, self.structure.degree, [0.0, 1.0], 0)
         return FlatTrajectory(duration=T, degree=self.structure.degree, knots=self.knots,
-                              control_points=P, yaw_breaks=tau_wp, yaw_values=self.yaw)
+                              control_points=P, yaw_breaks=np.array([0.0, 1.0]),
+                              yaw_values=B @ cy, yaw_control_points=cy)
 
     def detours(self, P, T, tau_wp, gram):
         """Via points that route the initial guess around obstacles (sideways, horizontal)."""
@@ -277,6 +286,10 @@ def _nlp_input(prob: _Problem, sv, P, T0, tau_wp, mode, fixed_s: bool, gram):
         vu = np.array([np.full(3, np.inf) if v is None else v for v in prob.vel[1:-1]])
         lb.append(vl.reshape(-1))
         ub.append(vu.reshape(-1))
+    if st.yaw:
+        ylo, yhi = yaw_bounds(prob, sv, tau_wp)
+        lb.append(ylo)
+        ub.append(yhi)
     clo, cup, lp = row_parameters(lim, veh, opts, st.rows)
     lb.append(np.tile(clo, N))
     ub.append(np.tile(cup, N))
@@ -289,7 +302,7 @@ def _nlp_input(prob: _Problem, sv, P, T0, tau_wp, mode, fixed_s: bool, gram):
         weights = (1.0, 0.0, opts.smoothness_weight * nu)
     else:
         weights = (0.0, nu, 0.0)
-    x0 = np.concatenate([P.reshape(-1, order="F"), [1.0]])
+    x0 = join_x(st, P, yaw_guess(prob, tau_wp) if st.yaw else None, 1.0)
     lbx = np.full(sv.n_x, -np.inf)
     ubx = np.full(sv.n_x, np.inf)
     if fixed_s:
@@ -312,7 +325,7 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
     """Solve with refinement of the collocation grid until the dense check passes."""
     opts = prob.opts
     sps = opts.samples_per_span
-    P, s = P0, 1.0
+    P, s, cy = P0, 1.0, None
     gram_cache = {}
     last = None
     for refinement in range(opts.max_refinements + 1):
@@ -324,18 +337,16 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
         gram = gram_cache.setdefault(pr.structure.smoothness_order, sv.gram)
         inp = _nlp_input(pr, sv, P0, T0, tau_wp, mode, fixed_s, gram)
         if refinement:
-            inp.x0 = np.concatenate([P.reshape(-1, order="F"), [s]])
+            inp.x0 = join_x(pr.structure, P, cy, s)
         res = solve_nlp(sv, inp, progress)
         stats["iterations"] += res["iterations"]
         stats["solve_time_s"] += res["solve_time_s"]
         stats["refinements"] = refinement
-        x = res["x"]
-        n = pr.structure.n_ctrl
-        P, s = x[:3 * n].reshape(n, 3, order="F"), float(x[-1])
+        P, cy, s = split_x(pr.structure, res["x"])
         T = T0 / s
         last = res
         try:
-            traj = pr.trajectory(P, T, tau_wp)
+            traj = pr.trajectory(P, T, tau_wp, cy)
             margins = _dense_check(pr, traj)
         except (ValueError, InvalidInputError):
             traj, margins = None, {"nonfinite": (-math.inf, 0.0)}

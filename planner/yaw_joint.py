@@ -1,0 +1,61 @@
+r"""The joint yaw (``PlanOptions(yaw="joint")``): :math:`\psi(t)` planned in the load-path NLP.
+
+The yaw is a flat output (paper Section III): it enters the map only through
+:math:`b_{1d} = (\cos\psi, \sin\psi, 0)`, which turns the body about :math:`b_3` and so sets
+:math:`\Omega_3`, :math:`M_3` (eqs. 9-10) and, through :math:`A^{-1}(f, M)`, the rotor
+thrusts. In the joint mode the yaw B-spline's control points :math:`y` (same knots and
+degree as the load spline, :math:`\psi^{(k)}(t) = (s/T_0)^k B^{(k)}(t/T) y`) are decision
+variables of :mod:`planner.nlp` beside the load's, so the optimiser may turn the body to keep
+the yaw moment and the rotor thrusts inside their limits instead of slowing the load down.
+Conditions (:func:`yaw_bounds`): :math:`\psi(0)` = the profile's start value (the first given
+yaw, else 0), :math:`\dot\psi = \ddot\psi = 0` at both ends, :math:`\psi` = the given yaw at
+every waypoint that gives one (the goal included); elsewhere the yaw is free. A small
+yaw-acceleration regulariser (:data:`planner.nlp.YAW_SMOOTH_WEIGHT`) keeps it smooth where
+no limit binds.
+
+Not combined with ``free_durations = 1`` (the per-segment NLP, :mod:`planner.segnlp`, has no
+yaw variables): :class:`planner.options.PlanOptions` refuses the pair.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .nlp import N_YD
+from .spline import basis_matrix, yaw_profile
+
+__all__ = ["joint_yaw", "yaw_bounds", "yaw_guess"]
+
+
+def joint_yaw(opts) -> bool:
+    """Whether the yaw spline is a decision variable of the load-path NLP."""
+    return opts.yaw == "joint"
+
+
+def yaw_bounds(prob, sv, tau_wp) -> tuple[np.ndarray, np.ndarray]:
+    """``(lb, ub)`` of the NLP's yaw rows ``yaw_start``, ``yaw_goal``, ``wp_yaw`` (in the
+    order and normalisation of :func:`planner.nlp._build`); rad in normalised time."""
+    wps = prob.mission.waypoints
+    lo, hi = [], []
+    for Bb, psi0 in ((sv.B0, float(prob.yaw[0])),
+                     (sv.B1, None if wps[-1].yaw is None else float(wps[-1].yaw))):
+        nr = np.linalg.norm(Bb[:N_YD], axis=1)
+        v0 = (-math.inf, math.inf) if psi0 is None else (psi0 / nr[0],) * 2
+        lo += [v0[0], 0.0, 0.0]
+        hi += [v0[1], 0.0, 0.0]
+    for w in wps[1:-1]:
+        lo.append(-math.inf if w.yaw is None else float(w.yaw))
+        hi.append(math.inf if w.yaw is None else float(w.yaw))
+    return np.array(lo), np.array(hi)
+
+
+def yaw_guess(prob, tau_wp) -> np.ndarray:
+    """Yaw control points fitting the smoothstep profile (least squares at the
+    collocation samples; exact for a constant yaw)."""
+    st = prob.structure
+    tau = st.tau_colloc
+    B = basis_matrix(prob.knots, st.degree, tau, 0)
+    psi = yaw_profile(tau_wp, prob.yaw, tau)[:, 0]
+    return np.linalg.lstsq(B, psi, rcond=None)[0]

@@ -1,0 +1,174 @@
+"""The joint yaw (``PlanOptions(yaw="joint")``, :mod:`planner.yaw_joint`): the yaw spline's
+control points are variables of the load-path NLP (:mod:`planner.nlp`).
+
+Tolerances: rotor thrusts to the dense check's relative tolerance ``PlanOptions().check_tol``
+of the rotor range (the planner's guarantee between samples); waypoint yaws to 1e-7 rad
+(Ipopt's constraint tolerance ``tol`` = 1e-6 on rows of O(1) rad, measured ~1e-10).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dynamics.errors import InvalidInputError
+from dynamics.flatness import FlatnessMap
+from planner.api import plan
+from planner.constraints import dense_check, resolve_limits
+from planner.options import PlanOptions
+from planner.trajectory import FlatTrajectory
+from slung.io.mission_toml import mission_from_toml_string
+
+VEHICLE = """
+[vehicle]
+quad_mass = 0.5
+load_mass = 0.087
+cable_length = 1.0
+inertia = [0.00232, 0.00232, 0.004]
+arm_length = 0.17
+rotor_layout = "x"
+torque_coefficient = 0.016
+[limits]
+thrust_min = 0.5
+thrust_max = 12.0
+rotor_thrust_min = 0.125
+rotor_thrust_max = 3.0
+"""
+#: an L-shaped min-time move (climb, then a right-angle turn): the load swings about two axes
+L_MOVE = VEHICLE + """
+[[waypoints]]
+position = [0.0, 0.0, 0.0]
+[[waypoints]]
+position = [1.5, 0.0, 0.3]
+[[waypoints]]
+position = [1.5, 1.5, 0.0]
+"""
+TOL = PlanOptions().check_tol
+
+
+def _mission(text=L_MOVE):
+    return mission_from_toml_string(text)
+
+
+@pytest.fixture(scope="module")
+def held():
+    return plan(_mission())
+
+
+@pytest.fixture(scope="module")
+def joint():
+    return plan(_mission(), PlanOptions(yaw="joint"))
+
+
+def _rotor_margins(mission, traj):
+    lim = resolve_limits(mission, PlanOptions())
+    m = dense_check(FlatnessMap(mission.vehicle), traj, lim, 0.002)
+    return min(m["rotor_upper"][0], m["rotor_lower"][0]), m
+
+
+def test_joint_yaw_keeps_the_rotors_in_range_where_a_held_yaw_cannot(held, joint):
+    """The joint plan is no longer than the held-yaw plan and every rotor stays in range at
+    the dense check; flying the same load path with the heading held asks the rotors for
+    thrusts far outside their range (measured: 2.40 s vs 2.50 s, held replay -138 %)."""
+    m = joint.mission
+    assert joint.trajectory.yaw_control_points is not None
+    assert joint.duration <= held.duration * (1 + 1e-9)
+    worst, margins = _rotor_margins(m, joint.trajectory)
+    assert worst >= -TOL
+    assert min(v[0] for v in margins.values()) >= -TOL
+    # the yaw really is used: the heading turns (not the constant profile)
+    t = np.linspace(0.0, joint.duration, 2001)
+    psi = joint.trajectory.flat_derivatives(t)[1][:, 0]
+    assert np.ptp(psi) > 0.1
+    # rest ends: yaw rate and acceleration vanish, the start keeps the profile's yaw (0)
+    ends = joint.trajectory.flat_derivatives([0.0, joint.duration])[1]
+    np.testing.assert_allclose(ends[:, 1:], 0.0, atol=1e-7)
+    assert ends[0, 0] == pytest.approx(0.0, abs=1e-7)
+    # the same load path with the yaw held at 0
+    tr = joint.trajectory
+    held_replay = FlatTrajectory(duration=tr.duration, degree=tr.degree, knots=tr.knots,
+                                 control_points=tr.control_points,
+                                 yaw_breaks=np.array([0.0, 1.0]), yaw_values=np.zeros(2))
+    worst_held, _ = _rotor_margins(m, held_replay)
+    assert worst_held < -0.1
+    # the held-yaw yaw moment of that path exceeds the rotors' yaw authority
+    lim = m.limits
+    auth = m.vehicle.rotors.max_moments(lim.rotor_lower, lim.rotor_upper)[2]
+    S = FlatnessMap(m.vehicle).at(held_replay, t)
+    assert np.abs(S["M"][:, 2]).max() > auth
+
+
+def test_joint_yaw_sidecar_round_trip(joint, tmp_path):
+    """The sidecar keeps the yaw spline; a reader rebuilds every flat derivative exactly, and
+    the CSV's yaw column is that spline's."""
+    from slung.io.trajectory_files import read_trajectory_files, write_plan
+
+    side = joint.sidecar()["trajectory"]
+    assert len(side["yaw_control_points"]) == joint.trajectory.control_points.shape[0]
+    back = FlatTrajectory.from_dict(side)
+    t = np.linspace(0.0, joint.duration, 997)
+    for a, b in zip(back.flat_derivatives(t), joint.trajectory.flat_derivatives(t),
+                    strict=True):
+        np.testing.assert_array_equal(a, b)
+    csv, _ = write_plan(joint, tmp_path / "l.csv")
+    tf = read_trajectory_files(csv, check_rows=True)
+    assert tf.rows_checked
+    rebuilt = FlatTrajectory.from_dict(tf.sidecar["trajectory"])
+    np.testing.assert_array_equal(rebuilt.yaw_control_points, joint.trajectory.yaw_control_points)
+    psi = rebuilt.flat_derivatives(np.asarray(tf.samples["t"]))[1][:, 0]
+    np.testing.assert_allclose(np.asarray(tf.samples["psi"]), psi, rtol=0, atol=1e-12)
+
+
+def test_given_yaws_are_met_exactly_fixed_time_via_cli(tmp_path, capsys):
+    """``slung plan`` with ``[planner] yaw = "joint"`` on a fixed-time mission with yaws at
+    the start, an interior waypoint and the goal: each is met exactly, the rotors stay in
+    range, and the written files carry the yaw spline."""
+    from slung import cli
+    from slung.io.trajectory_files import read_trajectory_files
+
+    text = ('[planner]\nyaw = "joint"\n[objective]\nmode = "fixed_time"\nduration = 4.0\n'
+            + VEHICLE + """
+[[waypoints]]
+position = [0.0, 0.0, 0.0]
+yaw = 0.2
+[[waypoints]]
+position = [1.5, 0.0, 0.3]
+yaw = 0.9
+[[waypoints]]
+position = [1.5, 1.5, 0.0]
+yaw = -0.4
+""")
+    src = tmp_path / "yawed.toml"
+    src.write_text(text, encoding="utf-8")
+    out = tmp_path / "yawed.csv"
+    rc = cli.main(["plan", str(src), "-o", str(out), "-q"])
+    capsys.readouterr()
+    assert rc == 0
+    tf = read_trajectory_files(out, check_rows=True)
+    traj = FlatTrajectory.from_dict(tf.sidecar["trajectory"])
+    assert traj.yaw_control_points is not None and traj.duration == pytest.approx(4.0)
+    times = [w["time"] for w in tf.sidecar["waypoints"]]
+    Y = traj.flat_derivatives(times)[1]
+    np.testing.assert_allclose(Y[:, 0], [0.2, 0.9, -0.4], rtol=0, atol=1e-7)
+    np.testing.assert_allclose(Y[[0, -1], 1:], 0.0, atol=1e-7)
+    m = mission_from_toml_string(text)
+    worst, margins = _rotor_margins(m, traj)
+    assert min(v[0] for v in margins.values()) >= -TOL
+    # the yaw between the waypoints is planned, not the smoothstep profile
+    from planner.spline import yaw_profile
+
+    tau = np.linspace(0.0, 1.0, 401)
+    prof = yaw_profile(np.array(times) / traj.duration, [0.2, 0.9, -0.4], tau)[:, 0]
+    assert np.abs(traj.flat_derivatives(tau * traj.duration)[1][:, 0] - prof).max() > 1e-3
+
+
+def test_joint_yaw_option_errors():
+    with pytest.raises(InvalidInputError,
+                       match="option yaw must be one of profile, min_torque, joint, got 'free'"):
+        PlanOptions(yaw="free")
+    with pytest.raises(InvalidInputError, match="yaw = 'joint' cannot be combined with "
+                                                "free_durations = 1"):
+        PlanOptions(yaw="joint", free_durations=1)
+    m = mission_from_toml_string('[planner]\nyaw = "joint"\nfree_durations = 1\n' + L_MOVE)
+    with pytest.raises(InvalidInputError, match="cannot be combined"):
+        plan(m)
