@@ -56,6 +56,10 @@ N_YD = 3     # derivatives 0..2 of psi (the flatness map reads psi, psi', psi'')
 
 #: Weight of the yaw-acceleration regulariser of the joint yaw (relative to the normalised
 #: duration 1/s or the normalised smoothness; a 1 rad rest-to-rest turn costs >= 12 of it).
+#: Measured (min_time, rotor limits): 1e-5 / 1e-6 give shorter plans (L-shaped move 2.404 ->
+#: 2.338 -> 2.257 s; obstacle example 2.374 -> 2.286 s at 1e-5) but the L-BFGS solves of
+#: rest-to-rest moves then take up to 5x the iterations (obstacle 103 -> 354); 1e-2 made a
+#: plan longer than the held yaw's.
 YAW_SMOOTH_WEIGHT = 1e-4
 
 # Ipopt settings: measured on this machine, MUMPS stalls at tiny steps unless

@@ -13,7 +13,7 @@ __all__ = ["PlanOptions"]
 _LINEAR_SOLVERS = ("mumps",)
 
 #: Allowed ``PlanOptions.yaw`` (see :mod:`planner.yaw`).
-YAW_MODES = ("profile", "min_torque", "joint")
+YAW_MODES = ("profile", "min_torque", "joint", "auto")
 
 
 def validated_replace(options, changes: dict):
@@ -87,15 +87,20 @@ class PlanOptions:
         Clearance (m) added to every obstacle radius, default 0.05.
     duration_guess_factor : float
         The initial guess uses this multiple of the conservative duration, default 1.0.
-    yaw : {"profile", "min_torque", "joint"}
-        ``"profile"`` (default): the C^2 smoothstep through the waypoint yaws (constant when
+    yaw : {"auto", "profile", "min_torque", "joint"}
+        ``"auto"`` (default): ``"joint"`` for ``min_time`` missions with rotor limits where no
+        waypoint gives a yaw (and ``free_durations = 0``), else ``"profile"``
+        (:func:`planner.yaw_joint.joint_yaw`; ``stats["yaw_mode"]`` tells which);
+        ``"profile"``: the C^2 smoothstep through the waypoint yaws (constant when
         none is given); ``"min_torque"``: after the load path is planned, the yaw is planned as
         a spline for the least yaw torque under every limit (:mod:`planner.yaw`; measured on
         waypoints_3d with rotor limits: max |M_z| 0.064 -> 0.045 N m, +4 s); ``"joint"``: the
         yaw spline is planned together with the load path in the one NLP
         (:mod:`planner.yaw_joint`: free where no waypoint gives a yaw, the given yaws met
         exactly), so the body may turn to keep the yaw moment and the rotor thrusts inside
-        their limits instead of the load slowing down. Not with ``free_durations = 1``.
+        their limits instead of the load slowing down (measured on the built-in examples: never
+        longer, 0.7-1.1x the CPU time; obstacle 2.493 -> 2.374 s). Not with
+        ``free_durations = 1``.
     free_durations : int
         1: free-duration ``min_time`` first tries the per-segment NLP
         (:mod:`planner.segsolve`: one B-spline and one time scale per waypoint segment, so
@@ -125,7 +130,7 @@ class PlanOptions:
     default_tension_fraction: float = 0.1
     obstacle_margin: float = 0.05
     duration_guess_factor: float = 1.0
-    yaw: str = "profile"
+    yaw: str = "auto"
     free_durations: int = 0
     resolution_levels: int = 0
 

@@ -120,7 +120,7 @@ class _Problem:
             rows=active_rows(lim),
             smoothness_order=int(mission.objective.smoothness_order),
             hessian="objective" if _fixed_duration(mission) is not None else hessian,
-            yaw=joint_yaw(opts))
+            yaw=joint_yaw(mission, opts, lim))
         self.knots = self.structure.knots
         self.yaw = _yaw_values(mission)
         self.fmap = FlatnessMap(mission.vehicle)
@@ -432,6 +432,7 @@ def plan(mission, options: PlanOptions | None = None, *, progress=None) -> PlanR
     if traj is None:
         _fail(res, margins, mode)
     stats["nlp_objective"] = res["f"]
+    stats["yaw_mode"] = "joint" if traj.yaw_control_points is not None else "profile"
     r = int(mission.objective.smoothness_order)
     P, T = traj.control_points, traj.duration
     G = derivative_gram(traj.knots, traj.degree, r)      # the returned spline's own basis

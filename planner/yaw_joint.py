@@ -29,9 +29,18 @@ from .spline import basis_matrix, yaw_profile
 __all__ = ["joint_yaw", "yaw_bounds", "yaw_guess"]
 
 
-def joint_yaw(opts) -> bool:
-    """Whether the yaw spline is a decision variable of the load-path NLP."""
-    return opts.yaw == "joint"
+def joint_yaw(mission, opts, lim) -> bool:
+    """Whether the yaw spline is a decision variable of the load-path NLP.
+
+    ``yaw="joint"``: always; ``yaw="auto"``: for ``min_time`` missions with rotor limits
+    (``lim.has_rotors``: the rotor rows bound the yaw moment) where no waypoint gives a yaw,
+    unless ``free_durations = 1`` (the per-segment NLP has no yaw variables); otherwise the
+    smoothstep profile.
+    """
+    if opts.yaw == "joint":
+        return True
+    return (opts.yaw == "auto" and mission.objective.mode == "min_time" and lim.has_rotors
+            and not opts.free_durations and all(w.yaw is None for w in mission.waypoints))
 
 
 def yaw_bounds(prob, sv, tau_wp) -> tuple[np.ndarray, np.ndarray]:

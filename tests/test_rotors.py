@@ -167,7 +167,7 @@ def test_min_torque_yaw_lowers_the_yaw_moment_and_keeps_every_limit():
     L_MOVE = BASE.replace("position = [3.0, 0.0, 0.0]", "position = [1.5, 0.0, 0.3]\n"
                           "[[waypoints]]\nposition = [1.5, 1.5, 0.0]")
     m = mission_from_toml_string(L_MOVE.format(vehicle=ROTOR_VEH, limits=ROTOR_LIM))
-    prof = plan(m)
+    prof = plan(m, PlanOptions(yaw="profile"))
     opts = dataclasses.replace(prof.options, yaw="min_torque")
     traj, rep = plan_yaw(prof, opts)
     assert traj is not None, rep
@@ -184,5 +184,5 @@ def test_min_torque_yaw_lowers_the_yaw_moment_and_keeps_every_limit():
     # the sidecar keeps the yaw spline and a reader rebuilds it exactly
     back = FlatTrajectory.from_dict(free.sidecar()["trajectory"])
     np.testing.assert_array_equal(back.flat_derivatives(t)[1], traj.flat_derivatives(t)[1])
-    with pytest.raises(ValueError, match="option yaw must be one of profile, min_torque"):
+    with pytest.raises(ValueError, match="option yaw must be one of profile, min_torque, joint"):
         PlanOptions(yaw="free")

@@ -52,7 +52,7 @@ def _mission(text=L_MOVE):
 
 @pytest.fixture(scope="module")
 def held():
-    return plan(_mission())
+    return plan(_mission(), PlanOptions(yaw="profile"))
 
 
 @pytest.fixture(scope="module")
@@ -72,6 +72,7 @@ def test_joint_yaw_keeps_the_rotors_in_range_where_a_held_yaw_cannot(held, joint
     thrusts far outside their range (measured: 2.40 s vs 2.50 s, held replay -138 %)."""
     m = joint.mission
     assert joint.trajectory.yaw_control_points is not None
+    assert joint.stats["yaw_mode"] == "joint" and held.stats["yaw_mode"] == "profile"
     assert joint.duration <= held.duration * (1 + 1e-9)
     worst, margins = _rotor_margins(m, joint.trajectory)
     assert worst >= -TOL
@@ -162,9 +163,30 @@ yaw = -0.4
     assert np.abs(traj.flat_derivatives(tau * traj.duration)[1][:, 0] - prof).max() > 1e-3
 
 
+def test_auto_yaw_is_joint_for_min_time_rotor_missions_without_given_yaws():
+    """``PlanOptions().yaw == "auto"`` (the default, chosen by measurement: on the built-in
+    examples the joint yaw was never longer and took 0.8-1.1x the CPU time) resolves to the
+    joint yaw only for min_time missions with rotor limits and no waypoint yaw."""
+    from planner.yaw_joint import joint_yaw
+
+    def resolved(text, **opts):
+        m = mission_from_toml_string(text)
+        o = PlanOptions(**opts)
+        return joint_yaw(m, o, resolve_limits(m, o))
+
+    assert PlanOptions().yaw == "auto"
+    assert resolved(L_MOVE)
+    assert not resolved(L_MOVE, yaw="profile") and resolved(L_MOVE, yaw="joint")
+    assert not resolved(L_MOVE, free_durations=1)
+    assert not resolved(L_MOVE.replace("[1.5, 1.5, 0.0]", "[1.5, 1.5, 0.0]\nyaw = 0.3"))
+    no_rotor_limits = L_MOVE.replace("rotor_thrust_min = 0.125\nrotor_thrust_max = 3.0\n", "")
+    assert not resolved(no_rotor_limits)
+    assert not resolved('[objective]\nmode = "fixed_time"\nduration = 4.0\n' + L_MOVE)
+
+
 def test_joint_yaw_option_errors():
     with pytest.raises(InvalidInputError,
-                       match="option yaw must be one of profile, min_torque, joint, got 'free'"):
+                       match="option yaw must be one of profile, min_torque, joint, auto, got 'free'"):
         PlanOptions(yaw="free")
     with pytest.raises(InvalidInputError, match="yaw = 'joint' cannot be combined with "
                                                 "free_durations = 1"):
@@ -172,3 +194,39 @@ def test_joint_yaw_option_errors():
     m = mission_from_toml_string('[planner]\nyaw = "joint"\nfree_durations = 1\n' + L_MOVE)
     with pytest.raises(InvalidInputError, match="cannot be combined"):
         plan(m)
+
+
+@pytest.mark.parametrize("yaw", [False, True])
+def test_sample_hessian_matches_automatic_differentiation(yaw):
+    """The per-sample exact Lagrangian Hessian (:class:`planner.sample_hessian.SampleHessian`),
+    with and without the yaw variables, equals casadi's AD Hessian of the whole NLP's
+    Lagrangian (relative 1e-12) at an arbitrary point with arbitrary multipliers."""
+    import casadi as ca
+
+    from planner.limits import active_rows
+    from planner.nlp import Structure, get_solver
+
+    m = _mission()
+    lim = resolve_limits(m, PlanOptions())
+    st = Structure(degree=7, n_ctrl=20, n_colloc=2 * (20 - 7) + 1, n_interior=1,
+                   rows=active_rows(lim), smoothness_order=4, hessian="exact", yaw=yaw)
+    sv, _ = get_solver(st, 0, 10, 1e-6)
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=sv.n_x) * 0.3
+    x[-1] = 1.0
+    p = rng.normal(size=sv.n_p) * 0.1
+    p[sv.p_layout["veh"]] = [0.5, 0.087, 1.0, 9.81, 0.00232, 0, 0, 0.00232, 0, 0.004]
+    p[sv.p_layout["T0"]] = 3.0
+    p[sv.p_layout["w"]] = [1.0, 0.3, 0.01]
+    lam_g, lam_f = rng.normal(size=sv.n_g), 0.7
+    X, Pp, L = ca.MX.sym("x", sv.n_x), ca.MX.sym("p", sv.n_p), ca.MX.sym("l", sv.n_g)
+    out = sv.solver.oracle()(x=X, p=Pp)
+    H = ca.Function("H", [X, Pp, L], [ca.hessian(lam_f * out["f"] + ca.dot(L, out["g"]), X)[0]])
+    ref = np.array(ca.DM(H(x, p, lam_g)).full())
+    got = np.array(ca.DM(sv.hess_cb(x, p, lam_f, lam_g)).full())
+    got = got + np.triu(got, 1).T                        # the callback returns the upper part
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+    if yaw:                                              # the yaw block on its own scale
+        y = slice(3 * st.n_ctrl, 4 * st.n_ctrl)
+        assert np.abs(ref[y]).max() > 0
+        np.testing.assert_allclose(got[y], ref[y], rtol=0, atol=1e-9 * np.abs(ref[y]).max())
