@@ -99,7 +99,7 @@ class PlanOptions:
         (:mod:`planner.yaw_joint`: free where no waypoint gives a yaw, the given yaws met
         exactly), so the body may turn to keep the yaw moment and the rotor thrusts inside
         their limits instead of the load slowing down (measured on the built-in examples: never
-        longer, 0.7-1.1x the CPU time; obstacle 2.493 -> 2.374 s). Not with
+        longer, 0.7-1.1x the CPU time on average; obstacle 2.493 -> 2.374 s). Not with
         ``free_durations = 1``.
     free_durations : int
         1: free-duration ``min_time`` first tries the per-segment NLP

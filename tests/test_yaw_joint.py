@@ -165,7 +165,7 @@ yaw = -0.4
 
 def test_auto_yaw_is_joint_for_min_time_rotor_missions_without_given_yaws():
     """``PlanOptions().yaw == "auto"`` (the default, chosen by measurement: on the built-in
-    examples the joint yaw was never longer and took 0.8-1.1x the CPU time) resolves to the
+    examples the joint yaw was never longer and took 0.7-1.1x the CPU time) resolves to the
     joint yaw only for min_time missions with rotor limits and no waypoint yaw."""
     from planner.yaw_joint import joint_yaw
 
@@ -185,8 +185,8 @@ def test_auto_yaw_is_joint_for_min_time_rotor_missions_without_given_yaws():
 
 
 def test_joint_yaw_option_errors():
-    with pytest.raises(InvalidInputError,
-                       match="option yaw must be one of profile, min_torque, joint, auto, got 'free'"):
+    with pytest.raises(InvalidInputError, match="option yaw must be one of profile, "
+                                                "min_torque, joint, auto, got 'free'"):
         PlanOptions(yaw="free")
     with pytest.raises(InvalidInputError, match="yaw = 'joint' cannot be combined with "
                                                 "free_durations = 1"):
