@@ -89,7 +89,7 @@ class PlanOptions:
         The initial guess uses this multiple of the conservative duration, default 1.0.
     yaw : {"auto", "profile", "min_torque", "joint"}
         ``"auto"`` (default): ``"joint"`` for ``min_time`` missions with rotor limits where no
-        waypoint gives a yaw (and ``free_durations = 0``), else ``"profile"``
+        waypoint gives a yaw or a time (and ``free_durations = 0``), else ``"profile"``
         (:func:`planner.yaw_joint.joint_yaw`; ``stats["yaw_mode"]`` tells which);
         ``"profile"``: the C^2 smoothstep through the waypoint yaws (constant when
         none is given); ``"min_torque"``: after the load path is planned, the yaw is planned as

@@ -114,13 +114,15 @@ class _Problem:
         K = self.pos.shape[0]
         nseg = K - 1
         n_ctrl = 2 * N_XD + opts.ctrl_per_segment * nseg
+        yaw = joint_yaw(mission, opts, lim)
+        h = "objective" if _fixed_duration(mission) is not None else hessian
+        if yaw and (h == "objective" or any(t is not None for t in self.times[1:])):
+            h = "exact"        # fixed-duration solves with the yaw free (planner.yaw_joint)
         self.structure = Structure(
             degree=opts.degree, n_ctrl=n_ctrl,
             n_colloc=samples_per_span * (n_ctrl - opts.degree) + 1, n_interior=K - 2,
             rows=active_rows(lim),
-            smoothness_order=int(mission.objective.smoothness_order),
-            hessian="objective" if _fixed_duration(mission) is not None else hessian,
-            yaw=joint_yaw(mission, opts, lim))
+            smoothness_order=int(mission.objective.smoothness_order), hessian=h, yaw=yaw)
         self.knots = self.structure.knots
         self.yaw = _yaw_values(mission)
         self.fmap = FlatnessMap(mission.vehicle)

@@ -13,6 +13,13 @@ every waypoint that gives one (the goal included); elsewhere the yaw is free. A 
 yaw-acceleration regulariser (:data:`planner.nlp.YAW_SMOOTH_WEIGHT`) keeps it smooth where
 no limit binds.
 
+Fixed-duration solves (``fixed_time``, a goal time, and the bisection of ``min_time`` with
+interior waypoint times) use the exact Hessian (:class:`planner.sample_hessian.SampleHessian`)
+with the joint yaw: the objective's curvature in the yaw is only the small regulariser, and
+without the constraints' curvature Ipopt hit max_iter (measured, the L-shaped move of
+``tests/test_yaw_joint.py`` at a fixed 2.8 s: "objective" and L-BFGS 500 iterations,
+"exact" 133).
+
 Not combined with ``free_durations = 1`` (the per-segment NLP, :mod:`planner.segnlp`, has no
 yaw variables): :class:`planner.options.PlanOptions` refuses the pair.
 """
@@ -33,14 +40,17 @@ def joint_yaw(mission, opts, lim) -> bool:
     """Whether the yaw spline is a decision variable of the load-path NLP.
 
     ``yaw="joint"``: always; ``yaw="auto"``: for ``min_time`` missions with rotor limits
-    (``lim.has_rotors``: the rotor rows bound the yaw moment) where no waypoint gives a yaw,
-    unless ``free_durations = 1`` (the per-segment NLP has no yaw variables); otherwise the
-    smoothstep profile.
+    (``lim.has_rotors``: the rotor rows bound the yaw moment) where no waypoint gives a yaw or
+    a time (with interior times ``min_time`` bisects over fixed-time solves, measured longer
+    with the joint yaw on the L-shaped move: 3.63 s against 2.73 s before the exact Hessian
+    was used there), unless ``free_durations = 1`` (the per-segment NLP has no yaw
+    variables); otherwise the smoothstep profile.
     """
     if opts.yaw == "joint":
         return True
     return (opts.yaw == "auto" and mission.objective.mode == "min_time" and lim.has_rotors
-            and not opts.free_durations and all(w.yaw is None for w in mission.waypoints))
+            and not opts.free_durations
+            and all(w.yaw is None and w.time is None for w in mission.waypoints))
 
 
 def yaw_bounds(prob, sv, tau_wp) -> tuple[np.ndarray, np.ndarray]:

@@ -166,7 +166,8 @@ yaw = -0.4
 def test_auto_yaw_is_joint_for_min_time_rotor_missions_without_given_yaws():
     """``PlanOptions().yaw == "auto"`` (the default, chosen by measurement: on the built-in
     examples the joint yaw was never longer and took 0.7-1.1x the CPU time) resolves to the
-    joint yaw only for min_time missions with rotor limits and no waypoint yaw."""
+    joint yaw only for min_time missions with rotor limits and no waypoint yaw or time
+    (with interior times the bisection of fixed-time solves was measured longer)."""
     from planner.yaw_joint import joint_yaw
 
     def resolved(text, **opts):
@@ -179,6 +180,7 @@ def test_auto_yaw_is_joint_for_min_time_rotor_missions_without_given_yaws():
     assert not resolved(L_MOVE, yaw="profile") and resolved(L_MOVE, yaw="joint")
     assert not resolved(L_MOVE, free_durations=1)
     assert not resolved(L_MOVE.replace("[1.5, 1.5, 0.0]", "[1.5, 1.5, 0.0]\nyaw = 0.3"))
+    assert not resolved(L_MOVE.replace("[1.5, 0.0, 0.3]", "[1.5, 0.0, 0.3]\ntime = 1.6"))
     no_rotor_limits = L_MOVE.replace("rotor_thrust_min = 0.125\nrotor_thrust_max = 3.0\n", "")
     assert not resolved(no_rotor_limits)
     assert not resolved('[objective]\nmode = "fixed_time"\nduration = 4.0\n' + L_MOVE)
