@@ -41,10 +41,10 @@ def joint_yaw(mission, opts, lim) -> bool:
 
     ``yaw="joint"``: always; ``yaw="auto"``: for ``min_time`` missions with rotor limits
     (``lim.has_rotors``: the rotor rows bound the yaw moment) where no waypoint gives a yaw or
-    a time (with interior times ``min_time`` bisects over fixed-time solves, measured longer
-    with the joint yaw on the L-shaped move: 3.63 s against 2.73 s before the exact Hessian
-    was used there), unless ``free_durations = 1`` (the per-segment NLP has no yaw
-    variables); otherwise the smoothstep profile.
+    a time (with interior times ``min_time`` bisects over fixed-time solves; measured on the
+    L-shaped move with an interior time: the same 2.727 s at 1.9x the CPU time, 248 s against
+    132 s, and 3.63 s before the exact Hessian was used there), unless ``free_durations = 1``
+    (the per-segment NLP has no yaw variables); otherwise the smoothstep profile.
     """
     if opts.yaw == "joint":
         return True

@@ -167,7 +167,7 @@ def test_auto_yaw_is_joint_for_min_time_rotor_missions_without_given_yaws():
     """``PlanOptions().yaw == "auto"`` (the default, chosen by measurement: on the built-in
     examples the joint yaw was never longer and took 0.7-1.1x the CPU time) resolves to the
     joint yaw only for min_time missions with rotor limits and no waypoint yaw or time
-    (with interior times the bisection of fixed-time solves was measured longer)."""
+    (with an interior time the bisection of fixed-time solves was no shorter, at 1.9x CPU)."""
     from planner.yaw_joint import joint_yaw
 
     def resolved(text, **opts):
