@@ -34,7 +34,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["STATE_ORDER", "END_ORDERS", "N_END_ROWS", "WAYPOINT_ORDERS", "YAW_STATE_ORDER",
-           "YAW_END_ORDERS", "end_values"]
+           "YAW_END_ORDERS", "YAW_ROW_ORDERS", "end_values"]
 
 #: Highest derivative of the load position x_L that the vehicle state (x_L, v_L, q, omega,
 #: R, Omega) depends on through the flatness map: the body rate Omega needs x_L^(5) (see the
@@ -57,6 +57,10 @@ YAW_STATE_ORDER = 1
 #: Derivative orders of psi pinned to zero at a rest end by the yaw stage (psi itself is set
 #: by the waypoint's yaw or by the profile).
 YAW_END_ORDERS = tuple(range(1, YAW_STATE_ORDER + 1))
+
+#: Derivative orders of psi in the end rows of a planner that plans the yaw jointly with the
+#: load (psi itself, free or the given yaw, and the yaw state): psi'' (the yaw moment) is free.
+YAW_ROW_ORDERS = (0,) + YAW_END_ORDERS
 
 
 def end_values(position, velocity=None, T: float = 1.0) -> np.ndarray:
