@@ -306,13 +306,15 @@ def machine_reference(repeats: int = 3) -> float:
     """
     import casadi as ca
 
+    from planner.ipopt import ipopt_solver
+
     n = 200
     x = ca.SX.sym("x", n)
     f = ca.sum1(100 * (x[1:] - x[:-1] ** 2) ** 2 + (1 - x[:-1]) ** 2)
     g = x[1:] ** 2 + x[:-1] ** 2
-    s = ca.nlpsol("machine_ref", "ipopt", {"x": x, "f": f, "g": g},
-                  {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes",
-                                                  "mumps_scaling": 0}})
+    s = ipopt_solver("machine_ref", {"x": x, "f": f, "g": g},
+                     {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes",
+                                                     "mumps_scaling": 0}})
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()

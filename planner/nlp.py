@@ -51,6 +51,7 @@ from .limits import n_parameters, nlp_rows, row_names
 from .progress import ProgressCallback
 from .sample_hessian import SampleHessian
 from .spline import basis_matrix, clamped_uniform_knots, derivative_gram
+from .ipopt import ipopt_solver
 
 __all__ = ["Structure", "get_solver", "solve_nlp", "ProgressCallback", "split_x", "join_x"]
 
@@ -354,7 +355,7 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
     if callback is not None:
         opts["iteration_callback"] = callback
         opts["iteration_callback_ignore_errors"] = True
-    solver = ca.nlpsol("slung_plan", "ipopt", {"x": x, "p": p, "f": J, "g": g}, opts)
+    solver = ipopt_solver("slung_plan", {"x": x, "p": p, "f": J, "g": g}, opts)
     sv = _Solver(st, solver, st.n_x, n_p, g.numel(), g_blocks, p_layout,
                  time.perf_counter() - t0, G, B0, B1, Bstack)
     sv.hess_cb = hess_cb          # keep the Python callback alive as long as the solver

@@ -41,6 +41,7 @@ from .nlp import N_XD, _point_function, _sparse
 from .options import YAW_MODES  # noqa: F401 - documented here
 from .spline import basis_matrix, derivative_gram
 from .trajectory import FlatTrajectory
+from .ipopt import ipopt_solver
 
 __all__ = ["plan_yaw", "YAW_MODES"]
 
@@ -140,7 +141,7 @@ def plan_yaw(result, options) -> tuple[FlatTrajectory | None, dict]:
     ubg = np.concatenate([np.tile(hi, N), b])
     keep = ~(np.isinf(lbg) & np.isinf(ubg))
     idx = np.nonzero(keep)[0].tolist()
-    solver = ca.nlpsol("slung_yaw", "ipopt", {"x": c, "f": J, "g": g[idx]},
+    solver = ipopt_solver("slung_yaw", {"x": c, "f": J, "g": g[idx]},
                        {"ipopt": {"print_level": 0, "sb": "yes", "mumps_scaling": 0,
                                   "max_iter": 300, "tol": 1e-6,
                                   "hessian_approximation": "limited-memory"},

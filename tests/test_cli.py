@@ -374,3 +374,25 @@ def test_ctrl_c_during_solve_exits_130_without_files(tmp_path):
     assert elapsed < 10.0  # at once, not after the solve
     assert rest.strip().splitlines()[-1] == "slung: error: interrupted"
     assert list(tmp_path.iterdir()) == []
+
+
+def test_plan_bytes_do_not_depend_on_the_blas_thread_count(tmp_path):
+    """Same mission, same CSV bytes whatever the BLAS thread count (planner.ipopt pins
+    CasADi's OpenBLAS under MUMPS to one thread unless the user sets it): a process with the
+    variable unset (OpenBLAS then uses every core) and one with ``OPENBLAS_NUM_THREADS=1``
+    (as Dask workers run). Before the pin the two differed at row 1 on a multi-core machine
+    (63 vs 64 Ipopt iterations on rest_to_rest)."""
+    if (os.cpu_count() or 1) < 2:
+        pytest.skip("needs >= 2 cores for a multi-threaded BLAS")
+    outs = []
+    for name, threads in (("many", None), ("one", "1")):
+        env = {k: v for k, v in os.environ.items()
+               if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+        if threads:
+            env["OPENBLAS_NUM_THREADS"] = threads
+        out = tmp_path / f"{name}.csv"
+        r = subprocess.run([sys.executable, "-m", "slung", "plan", "--example", "rest_to_rest",
+                            "-o", str(out), "-q"], env=env, capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        outs.append(out.read_bytes())
+    assert outs[0] == outs[1]

@@ -24,6 +24,7 @@ from .model import I_Q, I_QUAT, I_W, NV, NX
 from .options import CollocationOptions
 from .result import CollocationResult
 from .transcription import _NLP, _build_nlp
+from ..ipopt import ipopt_solver
 
 __all__ = ["plan_collocation"]
 
@@ -58,7 +59,7 @@ def _nlp_solver(nlp: _NLP, opts: CollocationOptions, spent: float, progress) -> 
         cb.target, cb.lbg, cb.ubg = progress, nlp.lbg, nlp.ubg
         nlp_opts["iteration_callback"] = cb
         nlp_opts["iteration_callback_ignore_errors"] = True
-    solver = ca.nlpsol("collocation", "ipopt", {"x": nlp.w, "f": nlp.J, "g": nlp.g}, nlp_opts)
+    solver = ipopt_solver("collocation", {"x": nlp.w, "f": nlp.J, "g": nlp.g}, nlp_opts)
     return solver, cb
 
 
