@@ -47,11 +47,11 @@ import scipy.sparse
 from dynamics.flatness import N_PARAMS, N_XL_DERIVS, flatness_function
 
 from .boundary import END_ORDERS, N_END_ROWS, YAW_ROW_ORDERS
+from .ipopt import ipopt_solver
 from .limits import n_parameters, nlp_rows, row_names
 from .progress import ProgressCallback
 from .sample_hessian import SampleHessian
 from .spline import basis_matrix, clamped_uniform_knots, derivative_gram
-from .ipopt import ipopt_solver
 
 __all__ = ["Structure", "get_solver", "solve_nlp", "ProgressCallback", "split_x", "join_x"]
 

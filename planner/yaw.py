@@ -18,8 +18,8 @@ subject to every row of the limits table (:mod:`planner.limits`: rotor thrusts, 
 ...) at the constraint samples, :math:`\psi` at the waypoints that give a yaw (the start keeps
 the profile's value), and :math:`\dot\psi = 0` at the ends (at rest the body rate vanishes;
 :math:`\ddot\psi` enters only the moment, an input, and is left free:
-:data:`planner.boundary.YAW_END_ORDERS`). :math:`M_{z,\max}` is the yaw authority of the rotors at mid-range
-thrust (or 1 N m without a rotor model). With a free yaw the body turns with the swinging
+:data:`planner.boundary.YAW_END_ORDERS`). :math:`M_{z,\max}` is the yaw authority of the
+rotors at mid-range thrust (or 1 N m without a rotor model). With a free yaw the body turns with the swinging
 thrust axis instead of holding a heading against it; when yaws are given they are reached with
 the least yaw torque rather than along the smoothstep profile.
 """
@@ -36,12 +36,12 @@ from dynamics.flatness import flatness_function, params_vector
 
 from .boundary import YAW_END_ORDERS
 from .constraints import dense_check
+from .ipopt import ipopt_solver
 from .limits import active_rows, row_parameters
 from .nlp import N_XD, _point_function, _sparse
 from .options import YAW_MODES  # noqa: F401 - documented here
 from .spline import basis_matrix, derivative_gram
 from .trajectory import FlatTrajectory
-from .ipopt import ipopt_solver
 
 __all__ = ["plan_yaw", "YAW_MODES"]
 

@@ -12,11 +12,11 @@ import time
 from dataclasses import replace
 from typing import Callable, Optional
 
-import casadi as ca
 import numpy as np
 
 from dynamics.errors import InfeasibleError, InvalidInputError, SolverError
 
+from ..ipopt import ipopt_solver
 from ..nlp import ProgressCallback
 from .context import _context
 from .guess import _guess_from_plan, _initial_guess
@@ -24,7 +24,6 @@ from .model import I_Q, I_QUAT, I_W, NV, NX
 from .options import CollocationOptions
 from .result import CollocationResult
 from .transcription import _NLP, _build_nlp
-from ..ipopt import ipopt_solver
 
 __all__ = ["plan_collocation"]
 
