@@ -19,9 +19,9 @@ subject to every row of the limits table (:mod:`planner.limits`: rotor thrusts, 
 the profile's value), and :math:`\dot\psi = 0` at the ends (at rest the body rate vanishes;
 :math:`\ddot\psi` enters only the moment, an input, and is left free:
 :data:`planner.boundary.YAW_END_ORDERS`). :math:`M_{z,\max}` is the yaw authority of the
-rotors at mid-range thrust (or 1 N m without a rotor model). With a free yaw the body turns with the swinging
-thrust axis instead of holding a heading against it; when yaws are given they are reached with
-the least yaw torque rather than along the smoothstep profile.
+rotors at mid-range thrust (or 1 N m without a rotor model). With a free yaw the body turns
+with the swinging thrust axis instead of holding a heading against it; when yaws are given they
+are reached with the least yaw torque rather than along the smoothstep profile.
 """
 
 from __future__ import annotations
