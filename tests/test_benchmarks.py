@@ -95,3 +95,137 @@ def test_bad_arguments_one_line(capsys):
     assert len(err.splitlines()) == 1 and "unknown benchmark case 'nope'" in err
     with pytest.raises(InvalidInputError, match="repeats"):
         BenchOptions(repeats=0)
+
+
+# ------------------------------------------- converged collocation reference (issue 12) ----
+
+from benchmarks import converged as cv  # noqa: E402
+from benchmarks.converged_reference import main as converged_main  # noqa: E402
+
+
+def test_stopping_rule_synthetic():
+    # the documented rest_to_rest series (12, 24, 48, 96, 192): changes 11.5, 4.4, 0.87, 0.09 %
+    assert cv.converged_level([2.035, 1.800, 1.721, 1.706, 1.7045]) == 4
+    assert cv.converged_level([1.0, 1.0019]) == 1          # 0.19 % < 0.2 %
+    assert cv.converged_level([1.0, 0.9981]) == 1          # decreasing the same
+    assert cv.converged_level([1.0, 1.0021]) is None       # 0.21 %: not converged
+    assert cv.converged_level([1.0, 0.9979]) is None
+    assert cv.converged_level([1.0, 1.0 + 2 ** -9], rel_tol=2 ** -9) is None  # "<", exactly
+    assert cv.converged_level([1.0, 1.1, 1.1005]) == 2      # the first qualifying pair
+    assert cv.converged_level([math.nan, 1.0, 1.0001]) == 2  # a failed level never counts
+    assert cv.converged_level([1.0, math.nan, 1.0]) is None
+    assert cv.converged_level([3.0]) is None and cv.converged_level([]) is None
+    assert cv.converged_level([1.0, 1.009], rel_tol=0.01) == 1
+    with pytest.raises(InvalidInputError, match="rel_tol"):
+        cv.converged_level([1.0, 1.0], rel_tol=0.0)
+
+
+class _FakeResult:
+    def __init__(self, duration):
+        self.duration = duration
+        self.stats = {"iterations": 7, "n_variables": 100}
+
+
+def _fake_collocation(monkeypatch, durations):
+    """plan_collocation returning ``durations[k]`` at level k; records the meshes asked for."""
+    import planner.collocation as pc
+
+    calls = []
+
+    def fake(mission, options, plan_options=None, initial_guess=None):
+        calls.append((options.intervals_per_segment, options.max_refinements, initial_guess))
+        return _FakeResult(durations[len(calls) - 1])
+
+    monkeypatch.setattr(pc, "plan_collocation", fake)
+    monkeypatch.setattr(cv, "dense_violation", lambda res, mission: (0.0, "thrust_upper"))
+    return calls
+
+
+def test_converged_collocation_stops_at_first_small_change(monkeypatch):
+    mission = scaling_mission(2)
+    calls = _fake_collocation(monkeypatch, [2.0, 1.8, 1.72, 1.718, 1.7])
+    out = cv.converged_collocation(mission, max_levels=5)
+    assert [c[0] for c in calls] == [12, 24, 48, 96]       # stops at 1.72 -> 1.718 (0.12 %)
+    assert all(c[1] == 0 for c in calls)                   # no refinement inside a level
+    assert calls[0][2] is None and isinstance(calls[1][2], _FakeResult)   # warm start
+    assert out["converged"] and out["duration_s"] == 1.718
+    assert out["reference_intervals"] == 96 and out["change"] == pytest.approx(0.002 / 1.72)
+    assert out["stop_reason"].startswith("converged")
+
+
+def test_converged_collocation_reports_not_converged(monkeypatch):
+    mission = scaling_mission(2)
+    _fake_collocation(monkeypatch, [2.0, 1.8, 1.72])
+    out = cv.converged_collocation(mission, max_levels=3)
+    assert not out["converged"] and out["stop_reason"] == "level cap"
+    assert out["duration_s"] == 1.72 and len(out["levels"]) == 3    # finest level reported
+    _fake_collocation(monkeypatch, [1.0, 1.0])
+    out = cv.converged_collocation(mission, start=200, max_levels=3)  # 200, 400 (largest)
+    assert out["converged"] and out["reference_intervals"] == 400
+    calls = _fake_collocation(monkeypatch, [2.0, 1.8, 1.72])
+    out = cv.converged_collocation(mission, start=200, max_levels=3)  # 800 > 400: not asked
+    assert [c[0] for c in calls] == [200, 400]
+    assert not out["converged"] and out["stop_reason"].startswith("mesh cap")
+    assert out["duration_s"] == 1.8
+
+
+def test_mission_variants_rotor_rows():
+    from planner.constraints import resolve_limits
+    from planner.options import PlanOptions
+
+    (l0, m0), (l1, m1) = cv.reference_missions(["zigzag_4"])
+    assert (l0, l1) == ("zigzag_4/no rotors", "zigzag_4/rotors")
+    assert not resolve_limits(m0, PlanOptions()).has_rotors
+    assert resolve_limits(m1, PlanOptions()).has_rotors
+    assert m1.limits.rotor_thrust_max == 3.0 and len(m1.waypoints) == 4
+    (_, r0), (_, r1) = cv.reference_missions(["rest_to_rest"])
+    assert not resolve_limits(r0, PlanOptions()).has_rotors
+    assert resolve_limits(r1, PlanOptions()).has_rotors
+    with pytest.raises(InvalidInputError, match="not min_time"):
+        cv.reference_missions(["fixed_time"])
+
+
+def test_flat_run_cpu_cap():
+    r = cv.flat_run(scaling_mission(4), {}, cpu_cap=1e-6)
+    assert r["status"] == "cpu cap" and math.isnan(r["duration_s"])
+    assert r["cpu_s"] > 0
+
+
+def test_converged_reference_smallest_case(tmp_path):
+    # rest_to_rest without rotor rows, two mesh levels (12, 24: ~10 s CPU), default flat
+    # method; the scaling series at 2 waypoints without collocation
+    out = tmp_path / "conv"
+    assert converged_main(["--missions", "rest_to_rest", "--rotors", "off", "--max-levels", "2",
+                           "--methods", "flat_default", "--colloc-cap", "60", "--sizes", "2,4",
+                           "--scaling-colloc-cap", "0", "--flat-cap", "60",
+                           "--out", str(out)]) == 0
+    data = json.load(open(out / "converged.json", encoding="utf-8"))
+    (row,) = data["missions"]
+    assert row["label"] == "rest_to_rest/no rotors" and row["rotor_rows"] is False
+    col = row["collocation"]
+    assert [lv["intervals_per_segment"] for lv in col["levels"]] == [12, 24]
+    t12, t24 = (lv["duration_s"] for lv in col["levels"])
+    assert t24 < t12 and abs(t24 - t12) / t12 > cv.REL_TOL     # documented: 2.035 -> 1.800
+    assert col["converged"] is False and col["stop_reason"] == "level cap"
+    assert col["duration_s"] == t24 and col["cpu_s"] >= sum(lv["cpu_s"] for lv in col["levels"])
+    f = row["flat"]["flat_default"]
+    assert f["status"] == "ok" and 0 <= f["max_violation"] <= 1e-3
+    assert f["gap"] == pytest.approx((f["duration_s"] - t24) / t24)
+    assert f["cpu_ratio"] == pytest.approx(col["cpu_s"] / f["cpu_s"])
+    sc = data["scaling"]
+    assert [r["n_waypoints"] for r in sc["rows"]] == [2, 4]
+    assert all(r["collocation"]["status"] == "skipped" for r in sc["rows"])
+    fit = sc["fit"]["flat_default"]
+    assert fit["sizes"] == [2, 4] and fit["complete"] and math.isfinite(fit["slope"])
+    t = [r["flat"]["flat_default"]["cpu_s"] for r in sc["rows"]]
+    assert fit["slope"] == pytest.approx(math.log(t[1] / t[0]) / math.log(2))
+    md = (out / "converged.md").read_text(encoding="utf-8")
+    assert "NOT converged: level cap" in md and "| rest_to_rest | no | 24 | ok |" in md
+    assert "- flat_default: " in md
+
+
+def test_converged_reference_bad_arguments(capsys):
+    assert converged_main(["--missions", "nope", "--out", "unused"]) == 3
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "unknown mission 'nope'" in err
+    assert converged_main(["--max-levels", "9", "--out", "unused"]) == 3
