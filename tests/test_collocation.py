@@ -215,3 +215,17 @@ def test_progress_callback():
                            progress=lambda it, f, inf: calls.append((it, f, inf)))
     assert res.success and len(calls) == res.stats["iterations"] + 1
     assert all(np.isfinite(c[1]) and c[2] >= 0 for c in calls)
+
+
+def test_time_limits_deduct_cpu_from_cpu_and_wall_from_wall():
+    # on a loaded machine wall time runs ahead of CPU time: a CPU limit must lose only the
+    # CPU time of earlier levels (the benchmarks cap collocation by CPU time)
+    from planner.collocation.solve import _ipopt_options
+
+    o = CollocationOptions(max_cpu_time=60.0, max_wall_time=100.0)
+    ip = _ipopt_options(o, 40.0, 10.0)
+    assert ip["max_cpu_time"] == pytest.approx(50.0) and ip["max_wall_time"] == pytest.approx(60.0)
+    ip = _ipopt_options(o, 40.0)                      # no CPU figure: the wall time for both
+    assert ip["max_cpu_time"] == pytest.approx(20.0)
+    ip = _ipopt_options(CollocationOptions(max_cpu_time=5.0), 1.0, 9.0)
+    assert ip["max_cpu_time"] == pytest.approx(1e-3) and "max_wall_time" not in ip

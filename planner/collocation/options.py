@@ -44,8 +44,9 @@ class CollocationOptions:
     max_cpu_time, max_wall_time : float or None
         Ipopt time limits (s) for the whole call: the time of earlier refinement levels and
         of assembling the current level's expressions is deducted from each Ipopt run's limit
-        (casadi's ``nlpsol`` derivative generation, which happens after the limit is fixed,
-        is not); ``None`` = no limit.
+        (CPU time from ``max_cpu_time``, wall time from ``max_wall_time``; casadi's
+        ``nlpsol`` derivative generation, which happens after the limit is fixed, is not);
+        ``None`` = no limit.
     print_level : int
         Ipopt ``print_level`` (0..12), default 0.
     linear_solver : str

@@ -30,8 +30,14 @@ __all__ = ["plan_collocation"]
 
 # ------------------------------------------------------------------ one level ----------------
 
-def _ipopt_options(opts: CollocationOptions, spent: float) -> dict:
-    """Ipopt options of one level; the time limits less the ``spent`` seconds (s)."""
+def _ipopt_options(opts: CollocationOptions, spent: float,
+                   spent_cpu: Optional[float] = None) -> dict:
+    """Ipopt options of one level; the time limits less the time already spent.
+
+    ``spent`` (s, wall clock) is deducted from ``max_wall_time``, ``spent_cpu`` (s, process
+    CPU time; ``spent`` when omitted) from ``max_cpu_time``: on a loaded machine wall time
+    runs several times faster than CPU time, so deducting it from a CPU limit would cut it.
+    """
     # measured on this machine (rest-to-rest, 1.1k variables): mumps_scaling = 0 (the default
     # 77 stalls at ~1e-6 steps: 670 iterations), AMD ordering (pivot_order 0) 2-3x faster
     # than MUMPS' automatic choice on the banded collocation KKT matrix.
@@ -39,18 +45,20 @@ def _ipopt_options(opts: CollocationOptions, spent: float) -> dict:
              "linear_solver": opts.linear_solver, "mumps_scaling": 0,
              "mumps_pivot_order": 0, "sb": "yes", "mu_strategy": "adaptive"}
     if opts.max_cpu_time is not None:
-        ipopt["max_cpu_time"] = max(float(opts.max_cpu_time) - spent, 1e-3)
+        used = spent if spent_cpu is None else spent_cpu
+        ipopt["max_cpu_time"] = max(float(opts.max_cpu_time) - used, 1e-3)
     if opts.max_wall_time is not None:
         ipopt["max_wall_time"] = max(float(opts.max_wall_time) - spent, 1e-3)
     return ipopt
 
 
-def _nlp_solver(nlp: _NLP, opts: CollocationOptions, spent: float, progress) -> tuple:
+def _nlp_solver(nlp: _NLP, opts: CollocationOptions, spent: float, progress,
+                spent_cpu: Optional[float] = None) -> tuple:
     """``(solver, callback)``: the casadi Ipopt solver of ``nlp`` and its progress callback.
 
     The callback (None without ``progress``) must stay referenced while the solver runs.
     """
-    nlp_opts = {"ipopt": _ipopt_options(opts, spent), "print_time": False,
+    nlp_opts = {"ipopt": _ipopt_options(opts, spent, spent_cpu), "print_time": False,
                 "expand": opts.expand, "error_on_fail": False}
     cb = None
     if progress is not None:
@@ -82,16 +90,20 @@ def _extract(nlp: _NLP, sol: dict, S: np.ndarray) -> dict:
             "Ym": Ym_v, "Tseg": Tv}
 
 
-def _solve_level(ctx, n: int, Tg: np.ndarray, guess, progress, spent: float = 0.0) -> dict:
+def _solve_level(ctx, n: int, Tg: np.ndarray, guess, progress, spent: float = 0.0,
+                 spent_cpu: Optional[float] = None) -> dict:
     """Build and solve the NLP with ``n`` intervals per segment; returns a dict of numbers.
 
-    ``spent`` (s) is the time already used by earlier refinement levels: the Ipopt time limits
-    apply to the whole :func:`plan_collocation` call.
+    ``spent`` (s wall clock) and ``spent_cpu`` (s CPU; ``spent`` when omitted) are the times
+    already used by earlier refinement levels: the Ipopt time limits apply to the whole
+    :func:`plan_collocation` call.
     """
-    t_setup0 = time.perf_counter()
+    t_setup0, c_setup0 = time.perf_counter(), time.process_time()
     nlp = _build_nlp(ctx, n, Tg, guess)
+    spent_cpu = spent if spent_cpu is None else spent_cpu
     spent += time.perf_counter() - t_setup0
-    solver, _cb = _nlp_solver(nlp, ctx.opts, spent, progress)
+    spent_cpu += time.process_time() - c_setup0
+    solver, _cb = _nlp_solver(nlp, ctx.opts, spent, progress, spent_cpu)
     setup_time = time.perf_counter() - t_setup0
 
     t0 = time.perf_counter()
@@ -267,7 +279,7 @@ def plan_collocation(mission, options: Optional[CollocationOptions] = None, *,
     from planner.constraints import resolve_limits
     from planner.options import PlanOptions
 
-    t_start = time.perf_counter()
+    t_start, c_start = time.perf_counter(), time.process_time()
     opts = _validated_options(mission, options, progress)
     popts = PlanOptions() if plan_options is None else plan_options
     lim = resolve_limits(mission, popts)
@@ -278,7 +290,8 @@ def plan_collocation(mission, options: Optional[CollocationOptions] = None, *,
     stats = {"method": "collocation", "iterations": 0, "solve_time_s": 0.0,
              "setup_time_s": 0.0, "refinements": 0}
     for level in range(opts.max_refinements + 1):
-        out = _solve_level(ctx, n, Tg, guess, progress, time.perf_counter() - t_start)
+        out = _solve_level(ctx, n, Tg, guess, progress, time.perf_counter() - t_start,
+                           time.process_time() - c_start)
         _record_level(stats, out, level, n, opts.degree)
         res = _level_result(mission, opts, out, stats, popts)
         worst = _dense_check(res, lim, opts, stats)
