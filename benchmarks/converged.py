@@ -30,7 +30,7 @@ from .run import _clear_flat_cache, dense_violation, loglog_slope
 
 __all__ = ["REL_TOL", "START_INTERVALS", "MAX_INTERVALS", "converged_level", "mission_variant",
            "reference_missions", "flat_run", "converged_collocation", "compare_mission",
-           "scaling_series"]
+           "scaling_series", "series_fit"]
 
 #: Relative change of the duration between two mesh levels below which collocation counts as
 #: converged (issue 12: 0.2 %).
@@ -360,11 +360,23 @@ def scaling_series(sizes=(2, 4, 8, 16, 32, 64), *, flat_cap: float = 300.0,
         rows.append(row)
         if on_row is not None:
             on_row(rows)
+    return {"rows": rows, "fit": series_fit(rows, methods), "flat_cap_s": flat_cap,
+            "colloc_cap_s": colloc_cap if collocation else None}
+
+
+def series_fit(rows, methods=tuple(FLAT_METHODS)) -> dict:
+    """Per method (and ``collocation``): log-log slope of CPU s against waypoints.
+
+    Least squares over the sizes whose run finished (``status == "ok"``); ``complete`` is
+    False when a size of ``rows`` is missing (capped, failed or skipped), the slope is then a
+    lower bound of the series' slope.
+    """
     fit = {}
     for m in list(methods) + ["collocation"]:
-        get = (lambda r, m=m: r["flat"][m]) if m != "collocation" else (
-            lambda r: r["collocation"])
-        pts = [(r["n_waypoints"], get(r)["cpu_s"]) for r in rows if get(r)["status"] == "ok"]
+        def get(r, m=m):
+            return (r["flat"].get(m) if m != "collocation" else r.get("collocation")) or {}
+        pts = [(r["n_waypoints"], get(r)["cpu_s"]) for r in rows
+               if get(r).get("status") == "ok"]
         fit[m] = {"slope": loglog_slope([p[0] for p in pts], [p[1] for p in pts]),
                   "sizes": [p[0] for p in pts], "complete": len(pts) == len(rows)}
-    return {"rows": rows, "fit": fit, "flat_cap_s": flat_cap, "colloc_cap_s": colloc_cap}
+    return fit

@@ -109,9 +109,16 @@ def markdown(results: dict) -> str:
                   f"{wc['wall_s']:.2f} s wall (exit {wc['exit_code']}).", ""]
     sc = results.get("scaling")
     if sc:
+        caps = {}
+        for r in sc["rows"]:
+            for m, f in r["flat"].items():
+                if "cpu_cap_s" in f:
+                    caps.setdefault(m, set()).add(f"{f['cpu_cap_s']:g}")
+        cap_text = ", ".join(f"{m} {'/'.join(sorted(v))} s" for m, v in caps.items())
         lines += ["## Scaling series (zig-zag, min_time, no rotor rows)", "",
-                  f"Flat calls capped at {sc['flat_cap_s']:g} s CPU, collocation (default "
-                  f"mesh, its own refinement) at {sc['colloc_cap_s']:g} s; after a cap the "
+                  f"CPU caps per flat call: {cap_text}; collocation (default mesh, its own "
+                  f"refinement) capped at {_num(sc.get('colloc_cap_s'), 'g')} s CPU. After a "
+                  "cap the "
                   "larger sizes are skipped for that method.", "",
                   "| waypoints | flat default T s | CPU s | flat free T s | CPU s | "
                   "collocation (12/seg) T s | CPU s |", "|" + "---|" * 7]
@@ -149,27 +156,63 @@ def _write(results: dict, out_dir: str) -> None:
                                 f"{exc.strerror or exc}") from None
 
 
+def _merge_scaling(acc: dict, new: dict) -> dict:
+    """Scaling rows of two runs by size: flat methods united (a run beats "skipped"), the
+    later run's collocation when it ran."""
+    rows = {r["n_waypoints"]: r for r in acc.get("rows", [])}
+    for r in new.get("rows", []):
+        old = rows.setdefault(r["n_waypoints"], {"n_waypoints": r["n_waypoints"], "flat": {},
+                                                 "collocation": {"status": "skipped"}})
+        for m, f in r["flat"].items():
+            if f.get("status") != "skipped" or m not in old["flat"]:
+                old["flat"][m] = f
+        if r["collocation"].get("status") != "skipped":
+            old["collocation"] = r["collocation"]
+    ran = any(r["collocation"].get("status") != "skipped" for r in new.get("rows", []))
+    out = {**acc, **{k: v for k, v in new.items()
+                     if k != "rows" and (k != "colloc_cap_s" or (ran and _finite(v)))}}
+    out["rows"] = [rows[n] for n in sorted(rows)]
+    out["caps_by_run"] = acc.get("caps_by_run", []) + [
+        {"flat_cap_s": new.get("flat_cap_s"), "colloc_cap_s": new.get("colloc_cap_s")}]
+    return out
+
+
 def merge(in_dirs, out_dir: str) -> dict:
-    """Concatenate the ``converged.json`` of several runs (missions in order, first scaling)."""
-    out = None
+    """Unite the ``converged.json`` of several runs: missions (ordered as
+    :data:`benchmarks.converged.MISSIONS`, without rotor rows first), scaling rows by size
+    (:func:`_merge_scaling`, slopes refitted), the first whole-command timing."""
+    out, scaling = None, {}
     for d in in_dirs:
         try:
             with open(os.path.join(d, "converged.json"), encoding="utf-8") as fh:
-                r = json.load(fh)
+                r = _nan_back(json.load(fh))
         except (OSError, ValueError) as exc:
             raise InvalidInputError(f"cannot read {d}/converged.json: {exc}") from None
         if out is None:
-            out = {**r, "missions": list(r.get("missions") or [])}
-            continue
+            out = {**r, "missions": [], "merged_from": []}
+            out.pop("scaling", None)
+        out["merged_from"].append(os.fspath(d))
         out["missions"] += r.get("missions") or []
-        for k in ("scaling", "whole_command"):
-            if not out.get(k) and r.get(k):
-                out[k] = r[k]
+        if r.get("scaling"):
+            scaling = _merge_scaling(scaling, r["scaling"])
+        if not out.get("whole_command") and r.get("whole_command"):
+            out["whole_command"] = r["whole_command"]
     if out is None:
         raise InvalidInputError("--merge needs at least one directory")
-    out = _nan_back(out)
+    order = {m: i for i, m in enumerate(cv.MISSIONS)}
+    out["missions"].sort(key=lambda row: (order.get(row["label"].split("/")[0], len(order)),
+                                          row["rotor_rows"]))
+    if scaling:
+        methods = sorted({m for r in scaling["rows"] for m in r["flat"]},
+                         key=list(cv.FLAT_METHODS).index)
+        scaling["fit"] = cv.series_fit(scaling["rows"], methods)
+        out["scaling"] = scaling
     _write(out, out_dir)
     return out
+
+
+def _finite(v) -> bool:
+    return isinstance(v, (int, float)) and math.isfinite(v)
 
 
 def _nan_back(obj):
@@ -261,7 +304,7 @@ def run(args) -> dict:
     if sizes:
         def on_row(rows):
             results["scaling"] = {"rows": rows, "fit": {}, "flat_cap_s": args.flat_cap,
-                                  "colloc_cap_s": args.scaling_colloc_cap}
+                                  "colloc_cap_s": args.scaling_colloc_cap or None}
             _write(results, args.out)
 
         results["scaling"] = cv.scaling_series(

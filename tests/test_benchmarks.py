@@ -229,3 +229,43 @@ def test_converged_reference_bad_arguments(capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "unknown mission 'nope'" in err
     assert converged_main(["--max-levels", "9", "--out", "unused"]) == 3
+
+
+def test_merge_unites_runs(tmp_path):
+    from benchmarks.converged_reference import merge
+
+    def flat(status, cpu):
+        return {"status": status, "cpu_s": cpu, "duration_s": 1.0, "cpu_cap_s": 100.0}
+
+    env = {"environment": {"python": "3", "casadi": "3"}, "missions": []}
+    runs = {
+        "a": {**env, "scaling": {"colloc_cap_s": 60.0, "flat_cap_s": 100.0, "rows": [
+            {"n_waypoints": 2, "flat": {"flat_default": flat("ok", 1.0)},
+             "collocation": {"status": "ok", "cpu_s": 5.0, "duration_s": 0.9}},
+            {"n_waypoints": 4, "flat": {"flat_default": flat("ok", 2.0)},
+             "collocation": {"status": "Maximum_CpuTime_Exceeded", "cpu_s": 60.0,
+                             "duration_s": None}}]}},
+        "b": {**env, "scaling": {"colloc_cap_s": 0.001, "flat_cap_s": 100.0, "rows": [
+            {"n_waypoints": 2, "flat": {"flat_free": flat("ok", 3.0)},
+             "collocation": {"status": "skipped"}},
+            {"n_waypoints": 4, "flat": {"flat_free": flat("cpu cap", 100.0)},
+             "collocation": {"status": "skipped"}}]}},
+        "c": {**env, "scaling": {"colloc_cap_s": 60.0, "rows": [   # a collocation re-run
+            {"n_waypoints": 4, "flat": {}, "collocation": {"status": "ok", "cpu_s": 20.0,
+                                                           "duration_s": 1.9}}]}},
+    }
+    for name, data in runs.items():
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "converged.json").write_text(json.dumps(data), encoding="utf-8")
+    out = merge([tmp_path / n for n in "abc"], str(tmp_path / "m"))
+    rows = out["scaling"]["rows"]
+    assert [r["n_waypoints"] for r in rows] == [2, 4]
+    assert set(rows[1]["flat"]) == {"flat_default", "flat_free"}
+    assert rows[1]["collocation"]["cpu_s"] == 20.0              # the later run that ran
+    assert out["scaling"]["colloc_cap_s"] == 60.0                # not the run without it
+    fit = out["scaling"]["fit"]
+    assert fit["flat_default"]["slope"] == pytest.approx(1.0) and fit["flat_default"]["complete"]
+    assert fit["flat_free"]["sizes"] == [2] and not fit["flat_free"]["complete"]
+    assert fit["collocation"]["slope"] == pytest.approx(2.0)
+    md = (tmp_path / "m" / "converged.md").read_text(encoding="utf-8")
+    assert "| 4 | 1.0000 | 2.00 | cpu cap | 100.00 | 1.9000 | 20.0 |" in md
