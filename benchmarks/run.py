@@ -60,7 +60,7 @@ class BenchOptions:
     sizes : tuple of int
         Waypoint counts of the scaling series; default ``SCALING_SIZES`` (quick: up to 8).
     colloc_time_limit : float
-        Ipopt ``max_cpu_time``/``max_wall_time`` (s) of every collocation call, default 60.
+        Ipopt ``max_cpu_time`` (s, CPU time) of every collocation call, default 60.
     colloc_single_run_after : float
         A case whose first run takes longer than this (s) is not repeated (either method).
     sim_seconds : float
@@ -196,8 +196,8 @@ def _run_once(method: str, mission, opts: BenchOptions) -> dict:
     else:
         from planner.collocation import CollocationOptions, plan_collocation
 
-        copts = CollocationOptions(max_cpu_time=opts.colloc_time_limit,
-                                   max_wall_time=opts.colloc_time_limit)
+        # a CPU limit only: on a shared machine a wall limit stops a run that other load slows
+        copts = CollocationOptions(max_cpu_time=opts.colloc_time_limit)
 
         def call():
             return plan_collocation(mission, copts)

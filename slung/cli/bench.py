@@ -29,7 +29,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                    help="comma-separated waypoint counts of the scaling series "
                         "(default 2,4,8,16,32; quick 2,4,8; 'none' to skip)")
     p.add_argument("--colloc-time-limit", type=float, default=60.0, metavar="S",
-                   help="Ipopt time limit of each collocation call (default %(default)s s)")
+                   help="Ipopt CPU-time limit of each collocation call (default %(default)s s)")
     p.add_argument("--sim-seconds", type=float, default=None, metavar="S",
                    help="simulated time of the closed-loop benchmark (default 5, quick 1)")
     p.add_argument("--flatness-samples", type=int, default=None, metavar="N",
