@@ -117,7 +117,10 @@ def _point_function(rows: tuple) -> ca.Function:
     ins = [Ytau, Ptau, c, p, lp]
     names = ["Y", "psi_tau", "c", "p", "lp"]
     point = ca.Function("plan_point", ins, [gv], names, ["g"], {"cse": True})
-    jac = ca.jacobian(gv, ca.vertcat(ca.vec(Ytau), c))
+    z = ca.vertcat(ca.vec(Ytau), c)
+    # reverse mode, one row gradient per constraint (9 rows, 22 inputs): measured 17584 ->
+    # 10359 instructions and 69 -> 43 ms per 1000 samples with the rotor rows (CPU)
+    jac = ca.vertcat(*[ca.gradient(gv[i], z).T for i in range(gv.numel())])
     point_jac = ca.Function("plan_point_jac", ins, [gv, jac], names, ["g", "jac"], {"cse": True})
     return point, point_jac
 

@@ -38,6 +38,16 @@ _SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 REFINE_REL = 2e-3       # stop refining when the duration improves by less than 0.2 %
 MAX_LEVELS = 4          # at most this many resolution levels after the first solve
 ACTIVE_TOL = 2e-3       # a collocation row within this (relative) of its bound is active
+# Trust region on the time scales (used when the unbounded solve fails): every phase keeps
+# s_i = T0_i / T_i in [1/rho, rho] and the next phase restarts from its plan with T0 = the
+# durations found. Measured (rotor rows, waypoints_3d): the unbounded solve throws its
+# first steps far out (the join rows hold s_i^k for k <= 6, the rotor rows x_L^(6)) and
+# stops at 500 iterations; with rho = 1.25 the phases converge in 26-80 iterations each.
+TRUST_RHO = 1.25
+TRUST_SHRINK = 2        # a failed phase is retried from the last plan with rho -> sqrt(rho)
+MAX_PHASES = 8
+FIRST_ITER = 150        # iteration budget of the unbounded solve (measured successes: 26-115)
+PHASE_ITER = 150        # and of every trust-region phase (measured successes: 23-80)
 
 
 def seg_structure(prob, seg_ctrl, sps) -> SegStructure:
@@ -139,8 +149,56 @@ def _project(sv, st, target, T0, lbg, ubg):
     return sol[:3 * st.n_tot].reshape(st.n_tot, 3, order="F")
 
 
-def _solve_level(prob, st, T0, P0, weights, progress, stats):
-    """One structure: solve, double the grid until the dense check passes."""
+def _solve_trust(prob, st, T0, P0, weights, progress, stats):
+    """The first structure's solve: unbounded time scales, then trust-region phases.
+
+    The unbounded solve (``s_i`` in [1e-2, 1e2]) gets :data:`FIRST_ITER` iterations; if it
+    fails, phases with ``s_i`` in ``[1/rho, rho]`` (:data:`TRUST_RHO`) start from the guess.
+    Each phase that returns a plan (dense-checked: a valid plan) becomes the start of the
+    next, re-centred (``T0`` = its durations, ``s = 1``: the same spline); a phase that fails
+    is retried with ``rho -> sqrt(rho)`` (at most :data:`TRUST_SHRINK` times). Stop when no
+    time scale is at the box, the duration improves by less than :data:`REFINE_REL`, or
+    after :data:`MAX_PHASES`; the shortest plan found is returned.
+    Returns ``(traj, margins, res, st)`` like :func:`_solve_level`.
+    """
+    out = _solve_level(prob, st, T0, P0, weights, progress, stats,
+                       max_iter=min(prob.opts.max_iter, FIRST_ITER))
+    phases = stats.setdefault("phases", [])
+    phases.append(("free", out[2]["status"], out[2]["iterations"], out[0] and out[0].duration))
+    if out[0] is not None:
+        return out
+    first, best, rho, shrinks = out, None, TRUST_RHO, 0
+    for _phase in range(MAX_PHASES):
+        out = _solve_level(prob, st, T0, P0, weights, progress, stats, s_box=(1 / rho, rho),
+                           max_iter=min(prob.opts.max_iter, PHASE_ITER))
+        phases.append((round(rho, 4), out[2]["status"], out[2]["iterations"],
+                       out[0] and out[0].duration))
+        if out[0] is None:
+            if best is None or shrinks >= TRUST_SHRINK:
+                break
+            shrinks += 1
+            rho = math.sqrt(rho)
+            continue
+        gain = 1.0 if best is None else 1.0 - out[0].duration / best[0].duration
+        if gain <= 0.0:
+            break
+        best = out
+        s = out[2]["x"][3 * st.n_tot:]
+        at_box = np.any(s > rho * (1 - 1e-3)) or np.any(s < (1 + 1e-3) / rho)
+        if not at_box or gain < REFINE_REL:
+            break
+        st, P0 = out[3], out[2]["P"]
+        T0 = T0 / s
+    return best if best is not None else first
+
+
+def _solve_level(prob, st, T0, P0, weights, progress, stats, s_box=(1e-2, 1e2),
+                 max_iter=None):
+    """One structure: solve, double the grid until the dense check passes.
+
+    ``s_box``: the bounds of every time scale ``s_i = T0_i / T_i``; ``max_iter``: Ipopt's
+    iteration budget (default ``PlanOptions.max_iter``). ``res["P"]`` holds the control points.
+    """
     from .solve import _dense_check, _margins_ok
 
     opts = prob.opts
@@ -149,12 +207,12 @@ def _solve_level(prob, st, T0, P0, weights, progress, stats):
     res = None
     for _refinement in range(opts.max_refinements + 1):
         t0 = time.perf_counter()
-        sv, cached = get_seg_solver(st, opts.print_level, opts.max_iter, opts.tol)
+        sv, cached = get_seg_solver(st, opts.print_level, max_iter or opts.max_iter, opts.tol)
         stats["setup_time_s"] += 0.0 if cached else time.perf_counter() - t0
         lbg, ubg, lp = _bounds(prob, sv, st)
         p = _params(prob, sv, st, T0, weights, lp)
-        lbx = np.concatenate([np.full(3 * st.n_tot, -np.inf), np.full(st.S, 1e-2)])
-        ubx = np.concatenate([np.full(3 * st.n_tot, np.inf), np.full(st.S, 1e2)])
+        lbx = np.concatenate([np.full(3 * st.n_tot, -np.inf), np.full(st.S, s_box[0])])
+        ubx = np.concatenate([np.full(3 * st.n_tot, np.inf), np.full(st.S, s_box[1])])
         cb = sv.callback
         cb.target, cb.lbg, cb.ubg, cb.iteration = progress, lbg, ubg, 0
         t0 = time.perf_counter()
@@ -169,6 +227,7 @@ def _solve_level(prob, st, T0, P0, weights, progress, stats):
         stats["solve_time_s"] += res["solve_time_s"]
         x = res["x"]
         P = x[:3 * st.n_tot].reshape(st.n_tot, 3, order="F")
+        res["P"] = P
         Tseg = T0 / x[3 * st.n_tot:]
         try:
             traj = seg_trajectory(st, P, Tseg, prob.yaw)
@@ -222,7 +281,7 @@ def plan_min_time_segments(prob, P_glob, T_glob, tau_wp, progress, stats):
 
     P0 = _fit(prob, st, target, T0)
     weights = (1.0, 0.0, opts.smoothness_weight / max(_quad(st, P0), 1e-300))
-    best = _solve_level(prob, st, T0, P0, weights, progress, stats)
+    best = _solve_trust(prob, st, T0, P0, weights, progress, stats)
     stats["levels"] = [(st.n_tot, best[2]["status"], best[0] and best[0].duration)]
     if best[0] is None:
         return (*best[:3], tau_wp)
