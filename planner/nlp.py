@@ -153,7 +153,11 @@ def _point_function(rows: tuple, yaw: bool = False) -> ca.Function:
     ins = [Ytau, Ptau, c, p, lp]
     names = ["Y", "psi_tau", "c", "p", "lp"]
     point = ca.Function("plan_point", ins, [gv], names, ["g"], {"cse": True})
-    jac = ca.jacobian(gv, _jet_vars(Ytau, c, Ptau, yaw))
+    z = _jet_vars(Ytau, c, Ptau, yaw)
+    # reverse mode, one row gradient per constraint (9 rows, 22 inputs, 25 with the yaw):
+    # measured 17584 -> 10359 instructions and 69 -> 43 ms per 1000 samples with the rotor
+    # rows (CPU)
+    jac = ca.vertcat(*[ca.gradient(gv[i], z).T for i in range(gv.numel())])
     point_jac = ca.Function("plan_point_jac", ins, [gv, jac], names, ["g", "jac"], {"cse": True})
     return point, point_jac
 
