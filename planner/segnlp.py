@@ -44,6 +44,7 @@ import scipy.sparse
 from dynamics.flatness import N_PARAMS
 
 from .boundary import END_ORDERS, N_END_ROWS
+from .ipopt import ipopt_solver
 from .limits import n_parameters, row_names
 from .nlp import _IPOPT_BASE, N_XD, _layout, _point_function, _point_hessian
 from .progress import ProgressCallback
@@ -269,7 +270,7 @@ def _build(st: SegStructure, print_level, max_iter, tol, callback) -> SegSolver:
     if callback is not None:
         opts["iteration_callback"] = callback
         opts["iteration_callback_ignore_errors"] = True
-    solver = ca.nlpsol("slung_seg_plan", "ipopt", {"x": x, "p": p, "f": J, "g": g}, opts)
+    solver = ipopt_solver("slung_seg_plan", {"x": x, "p": p, "f": J, "g": g}, opts)
     sv = SegSolver(st, solver, st.n_x, n_p, g.numel(), g_blocks, p_layout,
                    time.perf_counter() - t0, grams, ends, blocks, lin, jac_lin)
     sv.hess_cb = hess_cb
