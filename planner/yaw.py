@@ -144,7 +144,11 @@ def plan_yaw(result, options) -> tuple[FlatTrajectory | None, dict]:
     solver = ipopt_solver("slung_yaw", {"x": c, "f": J, "g": g[idx]},
                        {"ipopt": {"print_level": 0, "sb": "yes", "mumps_scaling": 0,
                                   "max_iter": 300, "tol": 1e-6,
-                                  "hessian_approximation": "limited-memory"},
+                                  # exact (SX, n yaw variables: cheap): L-BFGS stopped with
+                                  # Error_In_Step_Computation after 122 iterations on the
+                                  # rotor-limited L-shaped move of tests/test_rotors.py once
+                                  # the load path changed in the last digits; exact: 14
+                                  "hessian_approximation": "exact"},
                         "print_time": False, "error_on_fail": False, "expand": True})
     # start: the profile's yaw projected on the spline (least squares)
     psi_prof = traj.flat_derivatives(tau * T)[1][:, 0]
