@@ -268,25 +268,3 @@ def test_free_segment_durations_are_checked_and_not_slower(results):
         b, _ = tr.flat_derivatives([tj + 1e-9])
         scale = np.abs(a).max(axis=(0, 1)) + 1.0
         assert np.all(np.abs(a - b).max(axis=(0, 1)) <= 1e-3 * scale)
-
-
-@pytest.mark.slow
-def test_free_durations_converge_with_the_rotor_rows():
-    """waypoints_3d (rotor model, 5 waypoints): the unbounded per-segment NLP used to stop at
-    max_iter and fall back; with the trust region on the time scales (planner.segsolve) the
-    per-segment NLP itself returns the plan, which meets the rotor range on a fine grid and is
-    shorter than the one-time-scale plan."""
-    m = load_example("waypoints_3d")
-    r = plan(m, PlanOptions(free_durations=1))
-    assert r.stats["strategy"].startswith("segments")
-    assert len(r.stats["attempts"]) == 1                       # no fall-back to the cascade
-    assert r.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-    assert min(r.stats["dense_check_margins"].values()) >= -TOL
-    lim = m.limits
-    s = r.sample(np.linspace(0.0, r.duration, 20001))
-    fi = np.column_stack([s[f"rotor_{i}"] for i in range(1, 5)])
-    assert fi.max() <= lim.rotor_upper * (1 + TOL)
-    assert fi.min() >= lim.rotor_lower - TOL * lim.rotor_upper
-    assert np.all(np.diff(r.waypoint_times) > 0)
-    old = plan(m)
-    assert r.duration < 0.95 * old.duration

@@ -186,3 +186,35 @@ def test_min_torque_yaw_lowers_the_yaw_moment_and_keeps_every_limit():
     np.testing.assert_array_equal(back.flat_derivatives(t)[1], traj.flat_derivatives(t)[1])
     with pytest.raises(ValueError, match="option yaw must be one of profile, min_torque, joint"):
         PlanOptions(yaw="free")
+
+
+def test_free_durations_trust_region_phases_meet_the_rotor_rows(monkeypatch):
+    """The per-segment NLP's trust-region phases (planner.segsolve._solve_trust) on a
+    rotor-limited L-shaped move: with the unbounded solve cut to 3 iterations (it fails, as
+    the unbounded solve did on waypoints_3d with rotor rows: max_iter, then the fall-back) the
+    phases with every time scale in [1/1.25, 1.25] return the plan themselves (measured:
+    2.718 s then 2.300 s, against 2.302 s unbounded and 2.332 s with one time scale), inside
+    every rotor limit on a fine grid. (waypoints_3d itself: 4.494 -> 3.671 s, 872 iterations,
+    ~200 s CPU: docs/mintime.md, too slow for the suite.)"""
+    import planner.segsolve as segsolve
+
+    monkeypatch.setattr(segsolve, "FIRST_ITER", 3)
+    L_MOVE = BASE.replace("position = [3.0, 0.0, 0.0]", "position = [1.5, 0.0, 0.3]\n"
+                          "[[waypoints]]\nposition = [1.5, 1.5, 0.0]")
+    m = mission_from_toml_string(L_MOVE.format(vehicle=ROTOR_VEH, limits=ROTOR_LIM))
+    r = plan(m, PlanOptions(free_durations=1, yaw="profile"))
+    assert r.stats["strategy"].startswith("segments")
+    assert len(r.stats["attempts"]) == 1                       # no fall-back to the cascade
+    phases = r.stats["phases"]
+    assert phases[0][0] == "free" and phases[0][3] is None     # the cut unbounded solve failed
+    assert len(phases) >= 2 and all(p[0] == pytest.approx(1.25) for p in phases[1:2])
+    assert r.duration == pytest.approx(min(p[3] for p in phases if p[3] is not None))
+    tol = PlanOptions().check_tol
+    assert min(r.stats["dense_check_margins"].values()) >= -tol
+    lim = m.limits
+    s = r.sample(np.linspace(0.0, r.duration, 20001))
+    fi = np.column_stack([s[f"rotor_{i}"] for i in range(1, 5)])
+    assert fi.max() <= lim.rotor_upper * (1 + tol)
+    assert fi.min() >= lim.rotor_lower - tol * lim.rotor_upper
+    old = plan(m, PlanOptions(yaw="profile"))
+    assert r.duration < old.duration
