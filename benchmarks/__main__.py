@@ -14,25 +14,14 @@ def main(argv=None) -> int:
     """Entry point; typed errors become one line on stderr (exit 3 input, 4 solver)."""
     import argparse
 
-    from dynamics.errors import InvalidInputError, SlungError
     from slung.cli.bench import _add_arguments, run
+    from slung.cli.common import run_tool
 
     parser = argparse.ArgumentParser(prog="python -m benchmarks",
                                      description="slung benchmarks (flat vs collocation)")
     _add_arguments(parser)
     args = parser.parse_args(argv)
-    try:
-        return run(args)
-    except InvalidInputError as exc:
-        print(f"python -m benchmarks: error: {exc}", file=sys.stderr)
-        return 3
-    except SlungError as exc:
-        print(f"python -m benchmarks: error: {exc}", file=sys.stderr)
-        return 4
-    except KeyboardInterrupt:
-        print("python -m benchmarks: interrupted", file=sys.stderr)
-        return 130
-
+    return run_tool("python -m benchmarks", lambda: run(args))
 
 if __name__ == "__main__":
     sys.exit(main())

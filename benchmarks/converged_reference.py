@@ -22,7 +22,8 @@ import time
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-from dynamics.errors import InvalidInputError, SlungError  # noqa: E402
+from dynamics.errors import InvalidInputError  # noqa: E402
+from slung.cli.common import run_tool  # noqa: E402
 
 from . import converged as cv  # noqa: E402
 from .run import _fmt, _json_safe  # noqa: E402
@@ -318,15 +319,11 @@ def run(args) -> dict:
 def main(argv=None) -> int:
     """Entry point; typed errors become one line on stderr (exit 3 input, 4 solver)."""
     args = _parser().parse_args(argv)
-    try:
+
+    def job():
         run(args)
-    except InvalidInputError as exc:
-        print(f"python -m benchmarks.converged_reference: error: {exc}", file=sys.stderr)
-        return 3
-    except SlungError as exc:
-        print(f"python -m benchmarks.converged_reference: error: {exc}", file=sys.stderr)
-        return 4
-    return 0
+
+    return run_tool("python -m benchmarks.converged_reference", job)
 
 
 if __name__ == "__main__":

@@ -155,6 +155,13 @@ def test_verify_reports_rotor_saturation(rotor_plan):
     assert "rotor saturated for" in rep.to_text()
 
 
+def _l_move():
+    """The rotor-limited L-shaped move (rest, an interior waypoint, rest) of the yaw tests."""
+    text = BASE.replace("position = [3.0, 0.0, 0.0]", "position = [1.5, 0.0, 0.3]\n"
+                        "[[waypoints]]\nposition = [1.5, 1.5, 0.0]")
+    return mission_from_toml_string(text.format(vehicle=ROTOR_VEH, limits=ROTOR_LIM))
+
+
 def test_min_torque_yaw_lowers_the_yaw_moment_and_keeps_every_limit():
     """The yaw stage (``PlanOptions(yaw="min_torque")``, :func:`planner.yaw.plan_yaw`): same
     load path, a yaw spline with a smaller peak yaw moment than the held heading (measured
@@ -164,9 +171,7 @@ def test_min_torque_yaw_lowers_the_yaw_moment_and_keeps_every_limit():
     from planner.trajectory import FlatTrajectory
     from planner.yaw import plan_yaw
 
-    L_MOVE = BASE.replace("position = [3.0, 0.0, 0.0]", "position = [1.5, 0.0, 0.3]\n"
-                          "[[waypoints]]\nposition = [1.5, 1.5, 0.0]")
-    m = mission_from_toml_string(L_MOVE.format(vehicle=ROTOR_VEH, limits=ROTOR_LIM))
+    m = _l_move()
     prof = plan(m, PlanOptions(yaw="profile"))
     opts = dataclasses.replace(prof.options, yaw="min_torque")
     traj, rep = plan_yaw(prof, opts)
@@ -199,9 +204,7 @@ def test_free_durations_trust_region_phases_meet_the_rotor_rows(monkeypatch):
     import planner.segsolve as segsolve
 
     monkeypatch.setattr(segsolve, "FIRST_ITER", 3)
-    L_MOVE = BASE.replace("position = [3.0, 0.0, 0.0]", "position = [1.5, 0.0, 0.3]\n"
-                          "[[waypoints]]\nposition = [1.5, 1.5, 0.0]")
-    m = mission_from_toml_string(L_MOVE.format(vehicle=ROTOR_VEH, limits=ROTOR_LIM))
+    m = _l_move()
     r = plan(m, PlanOptions(free_durations=1, yaw="profile"))
     assert r.stats["strategy"].startswith("segments")
     assert len(r.stats["attempts"]) == 1                       # no fall-back to the cascade

@@ -150,3 +150,26 @@ def exit_on_interrupt() -> Iterator[None]:
 class UsageError(Exception):
     """A command-line combination argparse cannot express (exit 2)."""
 
+
+
+def run_tool(prog: str, fn: Callable[[], Any]) -> int:
+    """Run a tool's entry (``python -m benchmarks...``) with the exit-code table above.
+
+    ``fn()`` returns an exit code (``None`` = :data:`EXIT_OK`); a typed input error becomes
+    ``<prog>: error: <message>`` and :data:`EXIT_INVALID`, any other ``SlungError``
+    :data:`EXIT_INFEASIBLE`, Ctrl-C ``<prog>: interrupted`` and :data:`EXIT_INTERRUPTED`.
+    """
+    from dynamics.errors import InvalidInputError, SlungError
+
+    try:
+        rc = fn()
+    except InvalidInputError as exc:
+        print(f"{prog}: error: {one_line(exc)}", file=sys.stderr)
+        return EXIT_INVALID
+    except SlungError as exc:
+        print(f"{prog}: error: {one_line(exc)}", file=sys.stderr)
+        return EXIT_INFEASIBLE
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return EXIT_OK if rc is None else int(rc)
