@@ -240,3 +240,21 @@ def test_time_limits_deduct_cpu_from_cpu_and_wall_from_wall():
     assert ip["max_cpu_time"] == pytest.approx(20.0)
     ip = _ipopt_options(CollocationOptions(max_cpu_time=5.0), 1.0, 9.0)
     assert ip["max_cpu_time"] == pytest.approx(1e-3) and "max_wall_time" not in ip
+
+
+def test_collocation_prechecks_are_the_flat_planners():
+    """Both planners refuse a mission whose hover thrust is above the usable thrust, before
+    any NLP, with the same typed error and message (one pre-check: planner.prechecks)."""
+    from dynamics.errors import InfeasibleError
+    from planner.api import plan
+    from slung.io.examples import example_text
+    from slung.io.mission_toml import mission_from_toml_string
+
+    text = example_text("rest_to_rest").replace("thrust_max = 12.0", "thrust_max = 3.0")
+    m = mission_from_toml_string(text)
+    msgs = []
+    for planner_fn in (plan, plan_collocation):
+        with pytest.raises(InfeasibleError, match="hover thrust") as info:
+            planner_fn(m)
+        msgs.append(str(info.value))
+    assert msgs[0] == msgs[1]

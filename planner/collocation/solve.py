@@ -121,43 +121,16 @@ def _solve_level(ctx, n: int, Tg: np.ndarray, guess, progress, spent: float = 0.
 # ------------------------------------------------------------------ the planner --------------
 
 def _prechecks(mission, lim) -> None:
-    """Necessary conditions at the rest start/goal (the flat planner's checks, eqs. 5-10 at rest).
-
-    Hover ``f = (m_Q + m_L) g`` inside the planned thrust bounds, hanging tension ``m_L g >=
-    tension_min``, the hanging cable (``x_L`` to ``x_L + l e3``) clear of every obstacle.
+    """Necessary conditions at the start/goal: the flat planner's checks
+    (:func:`planner.prechecks._prechecks`: hover thrust inside the planned thrust bounds,
+    hanging tension ``m_L g >= tension_min``, a hanging end's cable clear of every obstacle).
     """
-    from planner.constraints import segment_distance
+    from planner.prechecks import _prechecks as flat_prechecks
 
-    veh = mission.vehicle
-    hover = veh.hover_thrust
-    if not lim.thrust_lower <= hover <= lim.thrust_upper:
-        which = "thrust_upper" if hover > lim.thrust_upper else "thrust_lower"
-        raise InfeasibleError(
-            f"hover thrust (m_Q + m_L) g = {hover:.4g} N is outside the usable thrust "
-            f"[{lim.thrust_lower:.4g}, {lim.thrust_upper:.4g}] N (after control_reserve)",
-            worst_violation={"constraint": which, "time": 0.0,
-                             "amount": max(hover - lim.thrust_upper, lim.thrust_lower - hover)
-                             / lim.thrust_upper})
-    hang = veh.load_mass * veh.gravity
-    if hang < lim.tension_min:
-        raise InfeasibleError(
-            f"the hanging load's tension m_L g = {hang:.4g} N is below tension_min = "
-            f"{lim.tension_min:.4g} N at rest",
-            worst_violation={"constraint": "tension", "time": 0.0,
-                             "amount": (lim.tension_min - hang) / lim.tension_scale})
     wps = mission.waypoints
-    for k in range(lim.n_obstacles):
-        c, r = lim.obstacle_centers[k], lim.obstacle_clearance[k]
-        for i in (0, len(wps) - 1):
-            a = np.asarray(wps[i].position, dtype=float).reshape(1, 3)
-            dist = float(segment_distance(c, a + np.array([[0.0, 0.0, veh.cable_length]]), a)[0])
-            if dist < r:
-                which = "start" if i == 0 else "goal"
-                raise InfeasibleError(
-                    f"the {which} (load, cable, quadrotor hanging) is within obstacle {k} "
-                    f"(distance {dist:.3g} m < radius + margin {r:.3g} m)",
-                    worst_violation={"constraint": f"obstacle_{k}", "time": 0.0,
-                                     "amount": (r - dist) / r})
+    pos = np.array([np.asarray(w.position, dtype=float).reshape(3) for w in wps])
+    vel = [None if w.velocity is None else np.asarray(w.velocity, dtype=float) for w in wps]
+    flat_prechecks(mission, lim, pos, vel)
 
 
 def _validated_options(mission, options, progress) -> CollocationOptions:
