@@ -2,7 +2,20 @@
 
 from __future__ import annotations
 
-__all__ = ["read_utf8"]
+__all__ = ["open_binary", "read_utf8"]
+
+
+def open_binary(path: str, what: str, error: type[Exception]):
+    """``open(path, "rb")``; raises ``error`` (one line starting with the path) when the file
+    is missing, a directory or unreadable; ``what`` names the file in the message."""
+    try:
+        return open(path, "rb")
+    except FileNotFoundError:
+        raise error(f"{path}: {what} not found") from None
+    except IsADirectoryError:
+        raise error(f"{path}: is a directory, not a {what}") from None
+    except OSError as exc:
+        raise error(f"{path}: cannot read {what}: {exc.strerror}") from None
 
 
 def read_utf8(path: str, what: str, error: type[Exception]) -> str:
@@ -11,15 +24,11 @@ def read_utf8(path: str, what: str, error: type[Exception]) -> str:
     Raises ``error`` (one line starting with the path) when the file is missing, a directory,
     unreadable or not UTF-8; ``what`` names the file in the message (e.g. ``"mission file"``).
     """
-    try:
-        with open(path, "rb") as fh:
+    with open_binary(path, what, error) as fh:
+        try:
             raw = fh.read()
-    except FileNotFoundError:
-        raise error(f"{path}: {what} not found") from None
-    except IsADirectoryError:
-        raise error(f"{path}: is a directory, not a {what}") from None
-    except OSError as exc:
-        raise error(f"{path}: cannot read {what}: {exc.strerror}") from None
+        except OSError as exc:
+            raise error(f"{path}: cannot read {what}: {exc.strerror}") from None
     try:
         return raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:

@@ -41,7 +41,7 @@ from .csv_format import (  # noqa: F401 - the format's public names, re-exported
     sidecar_path,
     sidecar_text,
 )
-from .text import read_utf8
+from .text import open_binary, read_utf8
 
 __all__ = ["CSV_COLUMNS", "TrajectoryFile", "write_trajectory_files", "read_trajectory_files",
            "write_plan", "sidecar_path"]
@@ -196,14 +196,7 @@ def _open_csv(path: str, shown: str):
     import codecs
 
     what = "trajectory CSV"
-    try:
-        fh = open(path, "rb")
-    except FileNotFoundError:
-        raise TrajectoryFileError(f"{path}: {what} not found") from None
-    except IsADirectoryError:
-        raise TrajectoryFileError(f"{path}: is a directory, not a {what}") from None
-    except OSError as exc:
-        raise TrajectoryFileError(f"{path}: cannot read {what}: {exc.strerror}") from None
+    fh = open_binary(path, what, TrajectoryFileError)
     dec = codecs.getincrementaldecoder("utf-8-sig")()
     offset, blank, nul = 0, True, None
     with fh:
