@@ -50,13 +50,12 @@ from .boundary import END_ORDERS, N_END_ROWS, YAW_ROW_ORDERS
 from .ipopt import ipopt_solver
 from .limits import n_parameters, nlp_rows, row_names
 from .progress import ProgressCallback
-from .sample_hessian import SampleHessian
+from .sample_hessian import IZ_C, N_YD, NZ_LOAD, SampleHessian
 from .spline import basis_matrix, clamped_uniform_knots, derivative_gram
 
 __all__ = ["Structure", "get_solver", "solve_nlp", "ProgressCallback", "split_x", "join_x"]
 
 N_XD = N_XL_DERIVS     # derivatives 0..6 of x_L in a jet (the flatness map's input)
-N_YD = 3     # derivatives 0..2 of psi (the flatness map reads psi, psi', psi'')
 
 #: Weight of the yaw-acceleration regulariser of the joint yaw (relative to the normalised
 #: duration 1/s or the normalised smoothness; a 1 rad rest-to-rest turn costs >= 12 of it).
@@ -293,7 +292,7 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
     # Jacobian by the chain rule through the per-sample Jacobians: the generic sparse
     # Jacobian needs one sweep of the whole graph per colour (~25); this needs one pass.
     n_con = len(st.con_names())
-    nz = 22 + (N_YD if st.yaw else 0)                                 # (vec Y, c[, psi])
+    nz = NZ_LOAD + (N_YD if st.yaw else 0)                            # (vec Y, c[, psi])
     gcj, Jm = point_jac.map(N, "serial")(*args)                       # Jm: n_con x nz N
     cols = []
     Es = [_sparse(np.repeat(Bstack[k], n_con, axis=0)) for k in range(N_XD)]  # (N n_con) x n
@@ -309,8 +308,8 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
     for a in range(3):
         cols.append(chain(lambda k, a=a: a + 3 * k, N_XD))
     if st.yaw:
-        cols.append(chain(lambda k: 22 + k, N_YD))
-    cols.append(ca.vec(Jm[:, list(range(21, nz * N, nz))]) / T0)
+        cols.append(chain(lambda k: NZ_LOAD + k, N_YD))
+    cols.append(ca.vec(Jm[:, list(range(IZ_C, nz * N, nz))]) / T0)
     jac_colloc = ca.horzcat(*cols)
     jac_lin = ca.jacobian(g_lin, x)
     jac_g = ca.Function("nlp_jac_g", [x, p], [ca.vertcat(g_lin, ca.vec(gcj)),

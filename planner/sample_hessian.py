@@ -24,9 +24,16 @@ import casadi as ca
 import numpy as np
 import scipy.sparse
 
-from dynamics.flatness import N_PARAMS
+from dynamics.flatness import N_PARAMS, N_XL_DERIVS
 
-N_XD = 7
+#: The per-sample jet z of every flat NLP: vec of the 3 x N_XD load jet (d^k x_L / dtau^k,
+#: k = 0..6, column-major), then the time scale c, then (joint yaw) psi_tau, d psi/dtau,
+#: d^2 psi/dtau^2. One layout for planner.nlp, planner.segnlp and this module.
+N_XD = N_XL_DERIVS
+N_YD = 3                       # derivatives 0..2 of psi (the flatness map reads psi, psi', psi'')
+IZ_C = 3 * N_XD                # index of the time scale c in z (21)
+NZ_LOAD = IZ_C + 1             # z without the yaw (22)
+NZ_YAW = NZ_LOAD + N_YD        # z with the yaw jet (25)
 MAP_MODE = "thread"
 
 __all__ = ["SampleHessian", "segment_bases"]
@@ -51,7 +58,7 @@ def _local_maps(blocks, degree, yaw=False):
     ``nc = 3`` coordinates and ``nz = 22`` (jet, time scale), or with ``yaw`` ``nc = 4``
     (the yaw control points after the load's) and ``nz = 25`` (the yaw jet last)."""
     w = degree + 1
-    nc, n_z = (4, 25) if yaw else (3, 22)
+    nc, n_z = (4, NZ_YAW) if yaw else (3, NZ_LOAD)
     n_tot = sum(B.shape[2] for B in blocks)
     A_all, g_all = [], []
     off = 0
@@ -67,8 +74,8 @@ def _local_maps(blocks, degree, yaw=False):
             rows = np.take_along_axis(Bst[k], i0[:, None] + np.arange(w)[None, :], axis=1)
             for a in range(3):
                 A[:, a + 3 * k, a * w:(a + 1) * w] = rows
-            if yaw and k < 3:
-                A[:, 22 + k, 3 * w:4 * w] = rows
+            if yaw and k < N_YD:
+                A[:, NZ_LOAD + k, 3 * w:4 * w] = rows
         gidx = np.concatenate([(off + i0[:, None] + np.arange(w)[None, :] + n_tot * a)
                                for a in range(nc)] + [np.full((N, 1), nc * n_tot + i)],
                               axis=1)
@@ -94,7 +101,7 @@ class SampleHessian(ca.Callback):
         ca.Callback.__init__(self)
         self.Bs_sparse, self.seg_of = segment_bases(blocks)
         self.yaw = bool(yaw)
-        self.nc, self.nz = (4, 25) if self.yaw else (3, 22)
+        self.nc, self.nz = (4, NZ_YAW) if self.yaw else (3, NZ_LOAD)
         if self.yaw:
             self.Bys_sparse, _ = segment_bases([B[:3] for B in blocks])
         self.A, gidx, n_tot = _local_maps(blocks, degree, self.yaw)
