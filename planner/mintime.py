@@ -89,7 +89,7 @@ def _min_time_cascade(prob0, mission, opts, lim, T_lo, progress, stats):
         traj, margins, res = _solve_mod()._solve_allocation(prob, "min_time", T, P, tau_wp, False,
                                                progress, stats)
         tried.append(f"{hessian}/ctrl{o.ctrl_per_segment}: {res['status']}")
-        out = (traj, margins, res, tau_wp)
+        out = (traj, margins, res, res.get("tau_wp", tau_wp))
         if traj is not None:
             break
     stats["strategy"] = tried[-1].split(":")[0]

@@ -49,11 +49,13 @@ from dynamics.flatness import N_PARAMS, N_XL_DERIVS, flatness_function
 from .boundary import END_ORDERS, N_END_ROWS, YAW_ROW_ORDERS
 from .ipopt import ipopt_solver
 from .limits import n_parameters, nlp_rows, row_names
+from .passage import passage_rows
 from .progress import ProgressCallback
 from .sample_hessian import IZ_C, N_YD, NZ_LOAD, SampleHessian
 from .spline import basis_matrix, clamped_uniform_knots, derivative_gram
 
-__all__ = ["Structure", "get_solver", "solve_nlp", "ProgressCallback", "split_x", "join_x"]
+__all__ = ["Structure", "get_solver", "solve_nlp", "ProgressCallback", "split_x", "join_x",
+           "split_passage"]
 
 N_XD = N_XL_DERIVS     # derivatives 0..6 of x_L in a jet (the flatness map's input)
 
@@ -98,11 +100,19 @@ class Structure:
     hessian: str = "lbfgs"
     #: the yaw spline's control points are decision variables (``PlanOptions(yaw="joint")``)
     yaw: bool = False
+    #: free waypoint passage times (:mod:`planner.passage`): one span window ``(j_lo, j_hi)``
+    #: per interior waypoint; ``()``: the passage times are fixed parameters
+    passage: tuple = ()
+
+    @property
+    def i_s(self) -> int:
+        """Index of the time scale ``s`` in ``x``."""
+        return (4 if self.yaw else 3) * self.n_ctrl
 
     @property
     def n_x(self) -> int:
-        """Number of decision variables: ``(vec P, [y], s)``."""
-        return (4 if self.yaw else 3) * self.n_ctrl + 1
+        """Number of decision variables: ``(vec P, [y], s, [tau_1..tau_nI])``."""
+        return self.i_s + 1 + len(self.passage)
 
     @property
     def knots(self) -> np.ndarray:
@@ -236,7 +246,8 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
     p = ca.MX.sym("p", n_p)
     P = ca.reshape(x[:3 * n], n, 3)
     cy = x[3 * n:4 * n] if st.yaw else None                          # yaw control points
-    s = x[st.n_x - 1]
+    s = x[st.i_s]
+    tau_p = x[st.i_s + 1:] if st.passage else None                  # free passage times
     veh = p[p_layout["veh"]]
     T0 = p[p_layout["T0"]]
     w = p[p_layout["w"]]
@@ -255,7 +266,11 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
             row = Bb[k] / np.linalg.norm(Bb[k])
             e = ca.mtimes(_sparse(row[None, :]), P).T
             add(f"{side}_d{k}", e * c if k == 1 else e)
-    if nI:
+    if nI and st.passage:
+        wp_pos, wp_vel, wp_yaw = passage_rows(st, P, cy, tau_p)
+        add("wp_pos", wp_pos)
+        add("wp_vel", wp_vel * c)
+    elif nI:
         Wpos = ca.reshape(p[p_layout["Wpos"]], nI, n)
         Wvel = ca.reshape(p[p_layout["Wvel"]], nI, n)
         add("wp_pos", ca.vec(ca.mtimes(Wpos, P).T))
@@ -269,7 +284,10 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
             rows = Bb[ords] / np.linalg.norm(Bb[ords], axis=1, keepdims=True)
             add(side, ca.mtimes(_sparse(rows), cy))
         if nI:
-            add("wp_yaw", ca.mtimes(Wpos, cy))
+            add("wp_yaw", wp_yaw if st.passage else ca.mtimes(Wpos, cy))
+    if st.passage:
+        # segment durations in normalised time, bounded below (planner.passage)
+        add("wp_order", ca.diff(ca.vertcat(0.0, tau_p, 1.0)))
 
     g_lin = ca.vertcat(*g_parts)
 
@@ -310,6 +328,8 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
     if st.yaw:
         cols.append(chain(lambda k: NZ_LOAD + k, N_YD))
     cols.append(ca.vec(Jm[:, list(range(IZ_C, nz * N, nz))]) / T0)
+    if st.passage:                       # the samples do not depend on the passage times
+        cols.append(ca.MX(n_con * N, len(st.passage)))
     jac_colloc = ca.horzcat(*cols)
     jac_lin = ca.jacobian(g_lin, x)
     jac_g = ca.Function("nlp_jac_g", [x, p], [ca.vertcat(g_lin, ca.vec(gcj)),
@@ -335,7 +355,7 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
         lam_f = ca.MX.sym("lam_f")
         lam_g = ca.MX.sym("lam_g", g.numel())
         H = lam_f * ca.hessian(J, x)[0]
-        if st.hessian == "exact":
+        if st.hessian == "exact" or st.passage:
             # exact Hessian of the objective and of the (bilinear) boundary rows; the
             # collocation part is added per sample by the callback
             n_lin = g_lin.numel()
@@ -345,7 +365,8 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
         if st.hessian == "exact":
             hess_cb = SampleHessian([Bstack], st.degree, _point_hessian(st.rows, st.yaw),
                                     p_layout, n_p, g.numel(), g_blocks["colloc"], n_con,
-                                    st.n_lp, hess_rest, yaw=st.yaw)
+                                    st.n_lp, hess_rest, yaw=st.yaw,
+                                    n_extra=len(st.passage))
             opts["hess_lag"] = hess_cb
         else:
             opts["hess_lag"] = hess_rest
@@ -367,7 +388,9 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
 
 def _n_g(st: Structure) -> int:
     n_yaw = (2 * len(YAW_ROW_ORDERS) + st.n_interior) if st.yaw else 0
-    return 2 * N_END_ROWS * 3 + 6 * st.n_interior + n_yaw + len(st.con_names()) * st.n_colloc
+    n_order = st.n_interior + 1 if st.passage else 0
+    return (2 * N_END_ROWS * 3 + 6 * st.n_interior + n_yaw + n_order
+            + len(st.con_names()) * st.n_colloc)
 
 
 _SOLVERS: dict = {}
@@ -425,19 +448,29 @@ def pack_params(sv: _Solver, inp: NLPInput) -> np.ndarray:
 
 
 def split_x(st: Structure, x) -> tuple[np.ndarray, np.ndarray | None, float]:
-    """``(P (n, 3), yaw control points (n,) or None, s)`` from the NLP variables ``x``."""
+    """``(P (n, 3), yaw control points (n,) or None, s)`` from the NLP variables ``x``
+    (the free passage times, if any: :func:`split_passage`)."""
     x = np.asarray(x, dtype=float)
     n = st.n_ctrl
     return (x[:3 * n].reshape(n, 3, order="F"), x[3 * n:4 * n].copy() if st.yaw else None,
-            float(x[st.n_x - 1]))
+            float(x[st.i_s]))
 
 
-def join_x(st: Structure, P, cy, s) -> np.ndarray:
-    """Inverse of :func:`split_x` (``cy`` ignored unless ``st.yaw``)."""
+def split_passage(st: Structure, x) -> np.ndarray:
+    """The free interior passage times (normalised) in ``x`` (empty unless ``st.passage``)."""
+    return np.asarray(x, dtype=float)[st.i_s + 1:st.n_x].copy()
+
+
+def join_x(st: Structure, P, cy, s, tau_int=None) -> np.ndarray:
+    """Inverse of :func:`split_x` and :func:`split_passage` (``cy`` ignored unless ``st.yaw``,
+    ``tau_int``, the interior passage times, unless ``st.passage``)."""
     parts = [np.asarray(P, dtype=float).reshape(-1, order="F")]
     if st.yaw:
         parts.append(np.asarray(cy, dtype=float).reshape(-1))
-    return np.concatenate(parts + [[float(s)]])
+    parts.append([float(s)])
+    if st.passage:
+        parts.append(np.asarray(tau_int, dtype=float).reshape(len(st.passage)))
+    return np.concatenate(parts)
 
 
 def solve_nlp(sv: _Solver, inp: NLPInput, progress=None) -> dict:

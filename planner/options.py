@@ -15,6 +15,9 @@ _LINEAR_SOLVERS = ("mumps",)
 #: Allowed ``PlanOptions.yaw`` (see :mod:`planner.yaw`).
 YAW_MODES = ("profile", "min_torque", "joint", "auto")
 
+#: Allowed ``PlanOptions.allocation`` (see :mod:`planner.passage`).
+ALLOCATIONS = ("free", "fixed")
+
 
 def validated_replace(options, changes: dict):
     """A validated copy of the options dataclass ``options`` with ``changes`` applied.
@@ -110,6 +113,17 @@ class PlanOptions:
         With ``free_durations``: nested knot refinements of the segments whose limits bind,
         re-solved warm until the duration improves by less than 0.2 %, default 0 (0..4;
         one-segment missions only, see :mod:`planner.segsolve`).
+    allocation : {"free", "fixed"}
+        ``"free"`` (default): the interior waypoints' passage times are decision variables
+        of the NLP (:mod:`planner.passage`), so every segment duration is optimised: for
+        ``min_time`` the shortest plan, for ``fixed_time`` the smoothest one in the given
+        duration. Measured (min_time, built-in examples): aggressive 4.177 -> 3.643 s,
+        waypoints_3d 4.170 -> 3.118 s; zig-zag of 16 waypoints 13.80 -> 9.67 s; fixed_time
+        example smoothness integral 233 -> 89. Applies only where the mission leaves the
+        allocation open (:func:`planner.passage.free_allocation`: interior waypoints without
+        a time, and a yaw that is constant or planned jointly); elsewhere, and with
+        ``"fixed"``, the passage times are the square-root-of-distance allocation (or the
+        waypoints' times). ``stats["allocation"]`` says which ran.
     """
 
     sample_dt: float = 0.01
@@ -133,14 +147,18 @@ class PlanOptions:
     yaw: str = "auto"
     free_durations: int = 0
     resolution_levels: int = 0
+    allocation: str = "free"
 
     def __post_init__(self) -> None:
         if self.yaw not in YAW_MODES:
             raise InvalidInputError(f"option yaw must be one of {', '.join(YAW_MODES)}, "
                                     f"got {self.yaw!r}")
+        if self.allocation not in ALLOCATIONS:
+            raise InvalidInputError(f"option allocation must be one of "
+                                    f"{', '.join(ALLOCATIONS)}, got {self.allocation!r}")
         for f in fields(self):
             v = getattr(self, f.name)
-            if v is None or f.name == "yaw":
+            if v is None or f.name in ("yaw", "allocation"):
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise InvalidInputError(f"option {f.name} must be a number, got {v!r}")

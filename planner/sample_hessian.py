@@ -93,11 +93,13 @@ class SampleHessian(ca.Callback):
     ``T0`` (one per segment), ``psi`` and ``lp``; ``colloc`` the slice of the collocation
     multipliers in ``lam_g``; ``hess_rest`` the triu Hessian of the objective and the
     non-sample rows (same inputs as Ipopt's); ``yaw``: the yaw control points are variables
-    (``point_hessian`` then differentiates the yaw jet too, 25 x 25).
+    (``point_hessian`` then differentiates the yaw jet too, 25 x 25); ``n_extra``: variables
+    after the time scales that only ``hess_rest`` involves (the free passage times of
+    :mod:`planner.passage`).
     """
 
     def __init__(self, blocks, degree, point_hessian, p_layout, n_p, n_g, colloc, n_con,
-                 n_lp, hess_rest, yaw=False):
+                 n_lp, hess_rest, yaw=False, n_extra=0):
         ca.Callback.__init__(self)
         self.Bs_sparse, self.seg_of = segment_bases(blocks)
         self.yaw = bool(yaw)
@@ -108,7 +110,7 @@ class SampleHessian(ca.Callback):
         self.n_tot, self.S = n_tot, len(blocks)
         self.N = self.A.shape[0]
         self.n_con, self.n_lp = n_con, n_lp
-        self.n_x = self.nc * n_tot + self.S
+        self.n_x = self.nc * n_tot + self.S + int(n_extra)     # + free passage times
         self.n_p, self.n_g = n_p, n_g
         self.p_layout, self.colloc = p_layout, colloc
         iu = np.triu_indices(self.A.shape[2])

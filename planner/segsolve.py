@@ -195,7 +195,7 @@ def _solve_level(prob, st, T0, P0, weights, progress, stats, s_box=(1e-2, 1e2),
     ``s_box``: the bounds of every time scale ``s_i = T0_i / T_i``; ``max_iter``: Ipopt's
     iteration budget (default ``PlanOptions.max_iter``). ``res["P"]`` holds the control points.
     """
-    from .solve import _dense_check, _margins_ok
+    from .refine import _dense_check, margins_ok
 
     opts = prob.opts
     x0 = np.concatenate([P0.reshape(-1, order="F"), np.ones(st.S)])
@@ -232,7 +232,7 @@ def _solve_level(prob, st, T0, P0, weights, progress, stats, s_box=(1e-2, 1e2),
             traj, margins = None, {"nonfinite": (-math.inf, 0.0)}
         if res["status"] not in _SUCCESS:
             return None, margins, res, st
-        if _margins_ok(margins, opts.check_tol):
+        if margins_ok(margins, opts.check_tol):
             return traj, margins, res, st
         x0 = x
         sps *= 2

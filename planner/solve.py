@@ -24,24 +24,24 @@ import time
 import numpy as np
 
 from dynamics.errors import InfeasibleError, InvalidInputError, MissionError, SolverError
-from dynamics.flatness import FlatnessMap, params_vector
+from dynamics.flatness import FlatnessMap
 
 from .boundary import END_ORDERS, end_values
-from .constraints import ResolvedLimits, check_samples, dense_check, resolve_limits, worst_of
-from .limits import active_rows, row_parameters
+from .constraints import ResolvedLimits, check_samples, resolve_limits, worst_of
+from .limits import active_rows
 from .mintime import _min_time_cascade, _min_time_with_times  # noqa: E402
-from .nlp import N_XD, NLPInput, Structure, get_solver, join_x, solve_nlp, split_x
+from .nlp import N_XD, Structure, get_solver
 from .options import PlanOptions
+from .passage import free_allocation
 from .prechecks import _min_duration_bound, _prechecks
+from .refine import INFEASIBLE, SUCCESS, _solve_allocation, margins_ok
 from .result import PlanResult
-from .spline import basis_matrix, derivative_gram, yaw_profile
+from .spline import basis_matrix, derivative_gram
 from .trajectory import FlatTrajectory
-from .yaw_joint import joint_yaw, yaw_bounds, yaw_guess
+from .yaw_joint import joint_yaw
 
 __all__ = ["plan"]
 
-_SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-_INFEASIBLE = ("Infeasible_Problem_Detected",)
 
 
 # ------------------------------------------------------------------ mission data ---------
@@ -108,9 +108,10 @@ class _Problem:
     """Everything about one mission and one structure needed for guesses and bounds."""
 
     def __init__(self, mission, opts: PlanOptions, lim: ResolvedLimits, samples_per_span,
-                 hessian: str = "lbfgs"):
+                 hessian: str = "lbfgs", passage: tuple = ()):
         self.mission, self.opts, self.lim = mission, opts, lim
         self.hessian = hessian
+        self.samples_per_span = samples_per_span
         self.pos, self.vel, self.times = _waypoint_arrays(mission)
         K = self.pos.shape[0]
         nseg = K - 1
@@ -125,13 +126,25 @@ class _Problem:
             degree=opts.degree, n_ctrl=n_ctrl,
             n_colloc=samples_per_span * (n_ctrl - opts.degree) + 1, n_interior=K - 2,
             rows=active_rows(lim),
-            smoothness_order=int(mission.objective.smoothness_order), hessian=h, yaw=yaw)
+            smoothness_order=int(mission.objective.smoothness_order), hessian=h, yaw=yaw,
+            passage=tuple(passage))
         self.knots = self.structure.knots
         self.yaw = _yaw_values(mission)
         self.fmap = FlatnessMap(mission.vehicle)
 
     def with_samples(self, samples_per_span):
-        return _Problem(self.mission, self.opts, self.lim, samples_per_span, self.hessian)
+        return _Problem(self.mission, self.opts, self.lim, samples_per_span, self.hessian,
+                        self.structure.passage)
+
+    def with_passage(self, wins):
+        """The same problem with the free passage times of the windows ``wins``
+        (:mod:`planner.passage`)."""
+        return _Problem(self.mission, self.opts, self.lim, self.samples_per_span,
+                        self.hessian, wins)
+
+    def free_passage(self) -> bool:
+        """Whether the interior passage times are NLP variables (:func:`free_allocation`)."""
+        return free_allocation(self.mission, self.opts, self.structure.yaw, self.yaw)
 
     # linear constraints A P = b(T) shared by the guess and the NLP
     def equality_rows(self, tau_wp, T, extra=()):
@@ -224,10 +237,6 @@ class _Problem:
         return P, extra
 
 
-def _margins_ok(m: dict, tol: float) -> bool:
-    return all(v[0] >= -tol for v in m.values())
-
-
 def _guess_duration(prob: _Problem, gram, T_lo: float):
     """Smallest duration on a 1.15 geometric grid whose min-snap guess meets every limit."""
     veh = prob.mission.vehicle
@@ -249,7 +258,7 @@ def _guess_duration(prob: _Problem, gram, T_lo: float):
         smp, _ = prob.evaluate(P, T, tau_wp, tau)
         m = check_samples(smp, lim)
         m = {k: v for k, v in m.items() if not k.startswith("obstacle")}
-        if _margins_ok(m, 0.0):
+        if margins_ok(m, 0.0):
             return T, P, tau_wp
         T *= 1.15
     raise InfeasibleError(
@@ -260,112 +269,15 @@ def _guess_duration(prob: _Problem, gram, T_lo: float):
 
 # ---------------------------------------------------------------------- NLP ----------------
 
-def _nlp_input(prob: _Problem, sv, P, T0, tau_wp, mode, fixed_s: bool, gram):
-    st = prob.structure
-    lim, opts = prob.lim, prob.opts
-    veh = prob.mission.vehicle
-    n, N = st.n_ctrl, st.n_colloc
-    d, kn = st.degree, prob.knots
-    # boundary bounds (rows normalised exactly as in nlp._build; the velocity row is
-    # multiplied by the time scale there, so its value is the physical one)
-    lb, ub = [], []
-    for i, Bb in ((0, sv.B0), (len(prob.pos) - 1, sv.B1)):
-        vals = end_values(prob.pos[i], prob.vel[i])
-        for j, k in enumerate(END_ORDERS):
-            v = vals[j] / np.linalg.norm(Bb[k])
-            lb.append(v)
-            ub.append(v)
-    nI = st.n_interior
-    Wpos = np.array([basis_matrix(kn, d, [tau_wp[i]], 0)[0] for i in range(1, nI + 1)])
-    Wvel = np.array([basis_matrix(kn, d, [tau_wp[i]], 1)[0] for i in range(1, nI + 1)])
-    if nI:
-        lb.append(prob.pos[1:-1].reshape(-1))
-        ub.append(prob.pos[1:-1].reshape(-1))
-        vl = np.array([np.full(3, -np.inf) if v is None else v for v in prob.vel[1:-1]])
-        vu = np.array([np.full(3, np.inf) if v is None else v for v in prob.vel[1:-1]])
-        lb.append(vl.reshape(-1))
-        ub.append(vu.reshape(-1))
-    if st.yaw:
-        ylo, yhi = yaw_bounds(prob, sv, tau_wp)
-        lb.append(ylo)
-        ub.append(yhi)
-    clo, cup, lp = row_parameters(lim, veh, opts, st.rows)
-    lb.append(np.tile(clo, N))
-    ub.append(np.tile(cup, N))
-    lbg, ubg = np.concatenate(lb), np.concatenate(ub)
-    assert lbg.size == sv.n_g, (lbg.size, sv.n_g)
-
-    quad = float(np.sum(P * (gram @ P)))
-    nu = 1.0 / max(quad, 1e-300)
-    if mode == "min_time":
-        weights = (1.0, 0.0, opts.smoothness_weight * nu)
-    else:
-        weights = (0.0, nu, 0.0)
-    x0 = join_x(st, P, yaw_guess(prob, tau_wp) if st.yaw else None, 1.0)
-    lbx = np.full(sv.n_x, -np.inf)
-    ubx = np.full(sv.n_x, np.inf)
-    if fixed_s:
-        lbx[-1] = ubx[-1] = 1.0
-    else:
-        lbx[-1], ubx[-1] = 1e-2, 1e2
-    psi_tau = yaw_profile(tau_wp, prob.yaw, st.tau_colloc)
-    return NLPInput(veh=params_vector(veh), T0=T0, weights=weights, psi_tau=psi_tau,
-                    Wpos=Wpos.reshape(nI, n), Wvel=Wvel.reshape(nI, n),
-                    lp=lp, lbg=lbg, ubg=ubg,
-                    lbx=lbx, ubx=ubx, x0=x0)
-
-
-def _dense_check(prob: _Problem, traj: FlatTrajectory):
-    # issue 14: chunked (bounded memory at any duration), planner.constraints.dense_check
-    return dense_check(prob.fmap, traj, prob.lim, prob.opts.dense_dt)
-
-
-def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
-    """Solve with refinement of the collocation grid until the dense check passes."""
-    opts = prob.opts
-    sps = opts.samples_per_span
-    P, s, cy = P0, 1.0, None
-    gram_cache = {}
-    last = None
-    for refinement in range(opts.max_refinements + 1):
-        pr = prob if refinement == 0 else prob.with_samples(sps)
-        t0 = time.perf_counter()
-        sv, cached = get_solver(pr.structure, opts.print_level, opts.max_iter, opts.tol,
-                                progress is not None)
-        stats["setup_time_s"] += 0.0 if cached else time.perf_counter() - t0
-        gram = gram_cache.setdefault(pr.structure.smoothness_order, sv.gram)
-        inp = _nlp_input(pr, sv, P0, T0, tau_wp, mode, fixed_s, gram)
-        if refinement:
-            inp.x0 = join_x(pr.structure, P, cy, s)
-        res = solve_nlp(sv, inp, progress)
-        stats["iterations"] += res["iterations"]
-        stats["solve_time_s"] += res["solve_time_s"]
-        stats["refinements"] = refinement
-        P, cy, s = split_x(pr.structure, res["x"])
-        T = T0 / s
-        last = res
-        try:
-            traj = pr.trajectory(P, T, tau_wp, cy)
-            margins = _dense_check(pr, traj)
-        except (ValueError, InvalidInputError):
-            traj, margins = None, {"nonfinite": (-math.inf, 0.0)}
-        if res["status"] not in _SUCCESS:
-            return None, margins, res
-        if _margins_ok(margins, opts.check_tol):
-            return traj, margins, res
-        sps *= 2
-    return None, margins, last
-
-
 def _fail(res, margins, mode, extra=""):
     wv = worst_of(margins)
     status = res["status"]
     msg = (f"planning failed: Ipopt status {status} after {res['iterations']} iterations; "
            f"worst violation {wv['constraint']} by {wv['amount']:.3g} (relative) "
            f"at t = {wv['time']:.3f} s{extra}")
-    if status in _INFEASIBLE:
+    if status in INFEASIBLE:
         raise InfeasibleError(msg, status=status, worst_violation=wv)
-    if status in _SUCCESS:
+    if status in SUCCESS:
         raise SolverError(
             f"planning failed: the dense check still finds {wv['constraint']} violated by "
             f"{wv['amount']:.3g} (relative) at t = {wv['time']:.3f} s after refinements",
@@ -422,6 +334,7 @@ def plan(mission, options: PlanOptions | None = None, *, progress=None) -> PlanR
         P, _ = prob.detours(P, T, tau_wp, gram)
         traj, margins, res = _solve_allocation(prob, "fixed_time", T, P, tau_wp, True,
                                                progress, stats)
+        tau_wp = res.get("tau_wp", tau_wp)
     elif not interior_times:
         traj, margins, res, tau_wp = _min_time_cascade(prob, mission, opts, lim, T_lo,
                                                        progress, stats)

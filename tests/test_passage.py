@@ -1,0 +1,197 @@
+"""Free waypoint passage times (planner.passage, ``PlanOptions(allocation="free")``)."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import planner.refine as solve_mod
+from benchmarks.cases import scaling_mission
+from planner.api import plan
+from planner.constraints import resolve_limits
+from planner.limits import active_rows
+from planner.mission import mission_from_dict, mission_to_dict
+from planner.nlp import Structure, get_solver
+from planner.options import PlanOptions
+from planner.passage import (
+    at_window_edge,
+    free_allocation,
+    passage_function,
+    window_bounds,
+    windows,
+)
+from planner.solve import _yaw_values
+from planner.spline import basis_matrix, clamped_uniform_knots
+
+#: position rows are O(1) m sums of basis values in [0, 1]: rounding of the power-basis
+#: fit of degree 7 on [0, 1] (Chebyshev points) is ~1e-14; the tau-derivative carries 1/h
+VALUE_TOL = 1e-11
+DERIV_TOL = 1e-9
+#: the waypoints are equality rows solved to Ipopt's tol (1e-6, scaled rows)
+WAYPOINT_TOL = 1e-5
+
+
+def _zigzag(n=4):
+    return scaling_mission(n)
+
+
+@pytest.fixture(scope="module")
+def zigzag_plans():
+    """``(mission, fixed-allocation plan, free-allocation plan)`` of the 4-waypoint zig-zag."""
+    m = _zigzag(4)
+    return m, plan(m, PlanOptions(allocation="fixed")), plan(m, PlanOptions())
+
+
+def test_window_rows_equal_the_spline_basis():
+    """On every span of a window the selected power-basis rows are the B-spline basis
+    (values and tau-derivatives), at knots too (either side is C^6)."""
+    d, n = 7, 38
+    kn = clamped_uniform_knots(n, d)
+    wins = windows(kn, d, [0.0, 0.2, 0.5, 0.7, 1.0])
+    assert wins == ((0, 15), (6, 21), (15, 30))
+    P = np.random.default_rng(0).normal(size=(n, 4))
+    for (a, b), lo, hi in zip(wins, *window_bounds(kn, d, wins), strict=True):
+        f = passage_function(tuple(kn), d, (a, b), 4)
+        taus = np.concatenate([np.linspace(lo, hi, 41), kn[d + a:d + b + 2]])
+        for t in taus:
+            pos, vel = (np.array(v).ravel() for v in f(t, P[a:b + 1 + d]))
+            np.testing.assert_allclose(pos, basis_matrix(kn, d, [t], 0)[0] @ P, rtol=0,
+                                       atol=VALUE_TOL)
+            np.testing.assert_allclose(vel, basis_matrix(kn, d, [t], 1)[0] @ P, rtol=0,
+                                       atol=DERIV_TOL)
+
+
+def test_window_edge_detection():
+    kn = clamped_uniform_knots(38, 7)
+    wins = windows(kn, 7, [0.0, 0.2, 0.5, 0.7, 1.0])
+    lo, hi = window_bounds(kn, 7, wins)
+    mid = 0.5 * (lo + hi)
+    assert not at_window_edge(kn, 7, wins, mid)
+    assert at_window_edge(kn, 7, wins, [mid[0], hi[1], mid[2]])       # interior edge
+    assert at_window_edge(kn, 7, wins, [mid[0], mid[1], lo[2]])
+    assert not at_window_edge(kn, 7, wins, [lo[0], mid[1], mid[2]])    # 0 is the start
+
+
+@pytest.mark.parametrize("yaw", [False, True])
+def test_exact_hessian_with_passage_times_matches_automatic_differentiation(yaw):
+    """SampleHessian + the passage rows' curvature (tau-tau and tau-P blocks) equal casadi's
+    AD Hessian of the whole Lagrangian at an arbitrary point and multipliers."""
+    m = _zigzag(4)
+    lim = resolve_limits(m, PlanOptions())
+    n, d = 30, 7
+    kn = clamped_uniform_knots(n, d)
+    wins = windows(kn, d, [0, 0.2, 0.45, 0.7, 1.0])
+    st = Structure(degree=d, n_ctrl=n, n_colloc=2 * (n - d) + 1, n_interior=3,
+                   rows=active_rows(lim), smoothness_order=4, hessian="exact", yaw=yaw,
+                   passage=wins)
+    sv, _ = get_solver(st, 0, 10, 1e-6)
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=sv.n_x) * 0.3
+    x[st.i_s] = 1.0
+    lo, hi = window_bounds(kn, d, wins)
+    x[st.i_s + 1:] = lo + (hi - lo) * rng.uniform(0.2, 0.8, 3)
+    p = rng.normal(size=sv.n_p) * 0.1
+    p[sv.p_layout["veh"]] = [0.5, 0.087, 1.0, 9.81, 0.00232, 0, 0, 0.00232, 0, 0.004]
+    p[sv.p_layout["T0"]] = 3.0
+    p[sv.p_layout["w"]] = [1.0, 0.3, 0.01]
+    lam_g, lam_f = rng.normal(size=sv.n_g), 0.7
+    X, Pp, L = ca.MX.sym("x", sv.n_x), ca.MX.sym("p", sv.n_p), ca.MX.sym("l", sv.n_g)
+    out = sv.solver.oracle()(x=X, p=Pp)
+    H = ca.Function("H", [X, Pp, L], [ca.hessian(lam_f * out["f"] + ca.dot(L, out["g"]), X)[0]])
+    ref = np.array(ca.DM(H(x, p, lam_g)).full())
+    got = np.array(ca.DM(sv.hess_cb(x, p, lam_f, lam_g)).full())
+    got = got + np.triu(got, 1).T
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+    tau = slice(st.i_s + 1, st.n_x)                       # the passage block on its own scale
+    assert np.abs(ref[tau]).max() > 0
+    np.testing.assert_allclose(got[tau], ref[tau], rtol=0, atol=1e-9 * np.abs(ref[tau]).max())
+
+
+def _met_at_times(res):
+    """Largest distance (m) of the plan from its waypoints at the reported passage times."""
+    traj = res.trajectory
+    t = np.array(res.waypoint_times)
+    xd, _ = traj.flat_derivatives(t)
+    pos = np.array([w.position for w in res.mission.waypoints], dtype=float)
+    return float(np.abs(xd[:, :, 0] - pos).max())
+
+
+def test_free_passage_times_shorten_min_time_and_meet_the_waypoints(zigzag_plans):
+    """zig-zag of 4 waypoints (no rotor rows): the free allocation moves the passage times
+    and gives a plan at least 3 % shorter than the sqrt-distance allocation (measured
+    2.9584 -> 2.7761 s), through every waypoint at the reported times."""
+    _, fixed, free = zigzag_plans
+    assert fixed.stats["allocation"] == "fixed" and free.stats["allocation"] == "free"
+    assert free.duration < 0.97 * fixed.duration
+    assert _met_at_times(free) < WAYPOINT_TOL and _met_at_times(fixed) < WAYPOINT_TOL
+    share_fixed = np.diff(fixed.waypoint_times) / fixed.duration
+    share_free = np.diff(free.waypoint_times) / free.duration
+    assert np.abs(share_free - share_fixed).max() > 0.01
+
+
+def test_fixed_time_free_allocation_is_smoother():
+    """fixed_time with the interior times free: same duration, the passage times move and
+    the smoothness integral drops (built-in example: 233.4 -> 89.3)."""
+    from slung.io.examples import load_example
+
+    m = load_example("fixed_time")
+    fixed = plan(m, PlanOptions(allocation="fixed"))
+    free = plan(m, PlanOptions())
+    assert free.duration == fixed.duration == m.objective.duration
+    assert free.stats["objective"] < 0.7 * fixed.stats["objective"]
+    assert _met_at_times(free) < WAYPOINT_TOL
+
+
+def test_allocation_stays_fixed_where_the_mission_fixes_it():
+    m = _zigzag(4)
+    opts = PlanOptions()
+    assert free_allocation(m, opts, False, _yaw_values(m))
+    assert not free_allocation(m, opts.replace(allocation="fixed"), False, _yaw_values(m))
+    d = mission_to_dict(m)
+    d["waypoints"][2]["time"] = 1.5
+    assert not free_allocation(mission_from_dict(d), opts, False, [0.0] * 5)
+    d = mission_to_dict(m)
+    d["waypoints"][2]["yaw"] = 0.5                       # the held yaw turns at waypoint 3
+    d["waypoints"][3]["yaw"] = 1.0
+    mt = mission_from_dict(d)
+    assert not free_allocation(mt, opts, False, _yaw_values(mt))
+    assert free_allocation(mt, opts, True, _yaw_values(mt))   # the joint yaw moves with it
+    d = mission_to_dict(m)
+    d["waypoints"] = [d["waypoints"][0], d["waypoints"][-1]]
+    two = mission_from_dict(d)
+    assert not free_allocation(two, opts, False, [0.0, 0.0])
+    with pytest.raises(ValueError, match="allocation must be one of free, fixed"):
+        PlanOptions(allocation="sqrt")
+
+
+def test_narrow_windows_are_recentred(monkeypatch, zigzag_plans):
+    """With windows of one knot span the optimum sits on an edge: the windows are re-centred
+    and the plan still beats the fixed allocation."""
+    from planner import passage
+
+    def narrow_fn(knots, degree, tau_wp):
+        return tuple((passage._span_of(knots, degree, t),) * 2 for t in np.asarray(tau_wp)[1:-1])
+
+    monkeypatch.setattr(solve_mod, "windows", narrow_fn)
+    m, fixed, _ = zigzag_plans
+    res = plan(m, PlanOptions())
+    assert res.stats.get("passage_recentres", 0) >= 1
+    assert res.duration < 0.99 * fixed.duration
+    assert _met_at_times(res) < WAYPOINT_TOL
+
+
+def test_failed_free_stage_falls_back_to_the_fixed_allocation(monkeypatch, zigzag_plans):
+    real = solve_mod.solve_nlp
+
+    def failing(sv, inp, progress=None):
+        res = real(sv, inp, progress)
+        if sv.structure.passage:
+            res["status"] = "Maximum_Iterations_Exceeded"
+        return res
+
+    monkeypatch.setattr(solve_mod, "solve_nlp", failing)
+    m, fixed, _ = zigzag_plans
+    res = plan(m, PlanOptions())
+    assert res.stats["allocation"].startswith("fixed (free passage times: Maximum_Iter")
+    assert res.duration == pytest.approx(fixed.duration, rel=1e-6)
