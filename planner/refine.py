@@ -37,7 +37,7 @@ def margins_ok(m: dict, tol: float) -> bool:
     return all(v[0] >= -tol for v in m.values())
 
 
-def _nlp_input(prob, sv, P, T0, tau_wp, mode, fixed_s: bool, gram):
+def _nlp_input(prob, sv, P, T0, tau_wp, mode, fixed_s: bool, gram, weight_factor=1.0):
     st = prob.structure
     lim, opts = prob.lim, prob.opts
     veh = prob.mission.vehicle
@@ -78,7 +78,7 @@ def _nlp_input(prob, sv, P, T0, tau_wp, mode, fixed_s: bool, gram):
     quad = float(np.sum(P * (gram @ P)))
     nu = 1.0 / max(quad, 1e-300)
     if mode == "min_time":
-        weights = (1.0, 0.0, opts.smoothness_weight * nu)
+        weights = (1.0, 0.0, opts.smoothness_weight * weight_factor * nu)
     else:
         weights = (0.0, nu, 0.0)
     x0 = join_x(st, P, yaw_guess(prob, tau_wp) if st.yaw else None, 1.0, tau_wp[1:-1])
@@ -106,79 +106,106 @@ def _dense_check(prob, traj):
 #: after a solution that sits on a window's edge.
 MAX_RECENTRES = 3
 
+#: The last ``min_time`` stage with free passage times (the polish) re-solves with this
+#: fraction of ``PlanOptions.smoothness_weight``. Measured (durations, no rotor rows, free
+#: allocation, against the same stage at the full weight): zig-zag of 4 waypoints 2.681 ->
+#: 2.650 s, waypoints_3d 2.915 -> 2.895 s at no extra CPU; with the weight this small from
+#: the free stage on, waypoints_3d with rotor rows failed and fell back to the fixed
+#: allocation (4.170 s), hence a separate stage that falls back to the free one.
+POLISH_WEIGHT_FACTOR = 0.1
+
+
+def _stages(free: bool, fixed_s: bool) -> list:
+    """``[(name, passage times free, smoothness weight factor), ...]`` of one allocation."""
+    if not free:
+        return [("fixed", False, 1.0)]
+    out = [("fixed", False, 1.0), ("free", True, 1.0)]
+    if not fixed_s:
+        out.append(("polish", True, POLISH_WEIGHT_FACTOR))
+    return out
+
+
+def _label(stage) -> str:
+    """``stats["allocation"]`` of a stage's plan: "free" when its passage times were free."""
+    return "free" if stage[1] else "fixed"
+
 
 def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
     """Solve with refinement of the collocation grid until the dense check passes.
 
-    With free passage times (:func:`free_allocation`, :mod:`planner.passage`) the NLP is
-    solved first with the given allocation ``tau_wp``, then with the passage times free,
-    warm-started from that optimum; the windows are re-centred on the solution and the NLP
-    solved again while a passage time sits on a window edge (at most
-    :data:`MAX_RECENTRES` times). If the free solve fails, the fixed allocation's optimum goes
-    on (``stats["allocation"]`` says which ran). ``res["tau_wp"]`` is the allocation of the
-    returned solution.
+    With free passage times (:func:`free_allocation`, :mod:`planner.passage`) the NLP runs in
+    stages (:func:`_stages`): first with the given allocation ``tau_wp``, then with the
+    passage times free, warm-started from that optimum, then (``min_time``) a polish with the
+    smaller smoothness weight :data:`POLISH_WEIGHT_FACTOR`. The windows are re-centred on the
+    solution and the stage solved again while a passage time sits on a window edge (at most
+    :data:`MAX_RECENTRES` times). A stage that fails hands on the last successful stage's
+    optimum (``stats["allocation"]``: "free" or "fixed", with the failed stage and its status
+    after a fall-back; ``stats["allocation_stages"]``: (stage, status, iterations) of every
+    solve). The grid
+    is refined after the last stage. ``res["tau_wp"]`` is the allocation of the returned
+    solution.
     """
     opts = prob.opts
     sps = opts.samples_per_span
     P, s, cy = P0, 1.0, None
     tau_wp = np.asarray(tau_wp, dtype=float)
-    free = prob.free_passage()
+    stages = _stages(prob.free_passage(), fixed_s)
+    k = 0                                    # the stage being solved
+    done = []                                # successful stages: (pr, solution, res, k)
     gram_cache = {}
-    last = None
     refinement = recentres = 0
     pr, warm = prob, False
-    stage = "fixed" if free else "final"
-    fallback = None
     stats["allocation"] = "fixed"
+    stats["allocation_stages"] = []
     while True:
+        name, _, factor = stages[k]
         t0 = time.perf_counter()
         sv, cached = get_solver(pr.structure, opts.print_level, opts.max_iter, opts.tol,
                                 progress is not None)
         stats["setup_time_s"] += 0.0 if cached else time.perf_counter() - t0
         gram = gram_cache.setdefault(pr.structure.smoothness_order, sv.gram)
-        inp = _nlp_input(pr, sv, P0, T0, tau_wp, mode, fixed_s, gram)
+        inp = _nlp_input(pr, sv, P0, T0, tau_wp, mode, fixed_s, gram, factor)
         if warm:
             inp.x0 = join_x(pr.structure, P, cy, s, tau_wp[1:-1])
         res = solve_nlp(sv, inp, progress)
         stats["iterations"] += res["iterations"]
         stats["solve_time_s"] += res["solve_time_s"]
         stats["refinements"] = refinement
+        stats["allocation_stages"].append((name, res["status"], res["iterations"]))
         P, cy, s = split_x(pr.structure, res["x"])
         if pr.structure.passage:
             tau_wp = np.concatenate([[0.0], split_passage(pr.structure, res["x"]), [1.0]])
         res["tau_wp"] = tau_wp
-        T = T0 / s
-        last = res
         warm = True
         if res["status"] not in SUCCESS:
-            if pr.structure.passage and fallback is not None:
-                # the free allocation failed: go on from the fixed allocation's optimum
-                stats["allocation"] = f"fixed (free passage times: {res['status']})"
-                pr0, (P, cy, s, tau_wp) = fallback
-                pr = pr0.with_samples(sps)
-                free, fallback, stage = False, None, "final"
-                continue
-            return None, _checked(pr, P, T, tau_wp, cy)[1], res
-        if stage == "fixed":
-            # measured: from the min-snap guess the exact Hessian with the passage times free
-            # takes huge first steps and fails (waypoints_3d: 250 iterations); from the
-            # fixed-allocation optimum it converges
-            stage = "final"
-            fallback = (pr, (P, cy, s, tau_wp))
-            stats["allocation"] = "free"
-            pr = pr.with_passage(windows(pr.knots, pr.structure.degree, tau_wp))
-            continue
-        if free and recentres < MAX_RECENTRES and at_window_edge(
+            if not done:
+                return None, _checked(pr, P, T0 / s, tau_wp, cy)[1], res
+            # this stage failed: go on from the last successful one's optimum (no later
+            # stage); measured: free passage times from the min-snap guess (instead of the
+            # fixed allocation's optimum) fail on waypoints_3d in 250 iterations
+            failed = res["status"]
+            pr, (P, cy, s, tau_wp), res, k = done.pop()
+            stats["allocation"] = f"{_label(stages[k])} ({name} stage: {failed})"
+            stages = stages[:k + 1]
+            pr = pr.with_samples(sps)
+        elif pr.structure.passage and recentres < MAX_RECENTRES and at_window_edge(
                 pr.knots, pr.structure.degree, pr.structure.passage, tau_wp[1:-1]):
             recentres += 1
             stats["passage_recentres"] = recentres
             pr = pr.with_passage(windows(pr.knots, pr.structure.degree, tau_wp))
             continue
-        traj, margins = _checked(pr, P, T, tau_wp, cy)
+        elif k + 1 < len(stages):
+            done.append((pr, (P, cy, s, tau_wp), res, k))
+            k += 1
+            stats["allocation"] = _label(stages[k])
+            if stages[k][1] and not pr.structure.passage:
+                pr = pr.with_passage(windows(pr.knots, pr.structure.degree, tau_wp))
+            continue
+        traj, margins = _checked(pr, P, T0 / s, tau_wp, cy)
         if margins_ok(margins, opts.check_tol):
             return traj, margins, res
         if refinement == opts.max_refinements:
-            return None, margins, last
+            return None, margins, res
         refinement += 1
         sps *= 2
         pr = pr.with_samples(sps)

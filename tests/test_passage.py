@@ -193,5 +193,5 @@ def test_failed_free_stage_falls_back_to_the_fixed_allocation(monkeypatch, zigza
     monkeypatch.setattr(solve_mod, "solve_nlp", failing)
     m, fixed, _ = zigzag_plans
     res = plan(m, PlanOptions())
-    assert res.stats["allocation"].startswith("fixed (free passage times: Maximum_Iter")
+    assert res.stats["allocation"].startswith("fixed (free stage: Maximum_Iter")
     assert res.duration == pytest.approx(fixed.duration, rel=1e-6)
