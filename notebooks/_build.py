@@ -364,6 +364,40 @@ fig.suptitle(f"{base_name}: min_time against fixed_time")
 show(fig, "planning_min_vs_fixed.png")
 """),
     md(r"""
+## Free time allocation
+
+By default (`PlanOptions(allocation="free")`, `planner/passage.py`) the times at which the load
+passes the interior waypoints are decision variables of the NLP, so the optimiser moves time
+from the segments where no limit binds to those where one does: every segment duration is
+optimised.  `allocation="fixed"` keeps the square-root-of-distance allocation of earlier
+versions.  Load speed against time for both, with the passage times dotted.
+"""),
+    code(r"""
+am_name = "waypoints_3d" if "waypoints_3d" in results else names[-1]
+free_plan = results[am_name]
+tic = time.perf_counter()
+fixed_plan = plan(missions[am_name], free_plan.options.replace(allocation="fixed"))
+print(f"{am_name}: free allocation {free_plan.duration:.3f} s "
+      f"({free_plan.stats['allocation']}), fixed allocation {fixed_plan.duration:.3f} s "
+      f"({fixed_plan.stats['allocation']}, {time.perf_counter() - tic:.1f} s to plan)")
+print("passage times free :", np.round(free_plan.waypoint_times, 3))
+print("passage times fixed:", np.round(fixed_plan.waypoint_times, 3))
+assert free_plan.duration <= fixed_plan.duration * (1 + 1e-6)
+
+fig = Figure(figsize=(9, 4), layout="constrained")
+ax = fig.subplots()
+for res, lab, c in ((free_plan, "free", "tab:red"), (fixed_plan, "fixed", "tab:blue")):
+    s = res.samples()
+    ax.plot(s["t"], np.linalg.norm(s["vL"], axis=1), color=c,
+            label=f"allocation {lab} ({res.duration:.2f} s)")
+    for tw in res.waypoint_times[1:-1]:
+        ax.axvline(tw, color=c, ls=":", lw=1)
+ax.set_xlabel("t (s)"); ax.set_ylabel("load speed |v_L| (m/s)")
+ax.grid(alpha=0.3); ax.legend(fontsize="small")
+fig.suptitle(f"{am_name}: free against fixed passage times (dotted)")
+show(fig, "planning_allocation.png")
+"""),
+    md(r"""
 ## Shrinking the thrust limit
 
 The minimum-time rest-to-rest plan for a sweep of `thrust_max` values (`thrust_min` kept).
