@@ -34,6 +34,26 @@ def _check(cond: bool, msg: str) -> None:
         raise InvalidInputError(msg)
 
 
+#: Values of the automatic (``None``) spline options for every mission but a one-segment
+#: move (:meth:`PlanOptions.resolved`).
+SPLINE_DEFAULTS = {"ctrl_per_segment": 6, "samples_per_span": 8, "smoothness_weight": 1e-2}
+#: Their values for a one-segment ``min_time`` move without obstacles (measured, see
+#: :meth:`PlanOptions.resolved`).
+ONE_SEGMENT_DEFAULTS = {"ctrl_per_segment": 8, "smoothness_weight": 1e-3}
+#: Samples per span of a one-segment ``min_time`` move with rotor limits.
+ONE_SEGMENT_ROTOR_SAMPLES = 16
+
+
+def _one_segment_move(mission) -> bool:
+    """Whether ``mission`` is a ``min_time`` move between two waypoints, with no passage
+    time and no obstacle (the missions :data:`ONE_SEGMENT_DEFAULTS` was measured on)."""
+    wps = getattr(mission, "waypoints", ())
+    obj = getattr(mission, "objective", None)
+    return (len(wps) == 2 and getattr(obj, "mode", None) == "min_time"
+            and all(getattr(w, "time", None) is None for w in wps)
+            and not getattr(mission, "obstacles", ()))
+
+
 @dataclass(frozen=True)
 class PlanOptions:
     """Options of the spline NLP (all validated on construction).
@@ -44,13 +64,15 @@ class PlanOptions:
         Step (s) of the output grid of :meth:`PlanResult.samples` / the CSV, default 0.01.
     degree : int
         B-spline degree of the load path, >= 7 (C^6: the moment needs x_L^(6)), default 7.
-    ctrl_per_segment : int
+    ctrl_per_segment : int or None
         Free control points per waypoint segment (besides the 2 x 7 pinned by the rest
-        conditions), default 6. More gives the optimiser more freedom and costs time.
-    samples_per_span : int
-        Collocation samples per knot span of the spline (uniform in normalised time),
-        default 8: the min-time optimum rides its limits over whole intervals and a sparser
-        grid lets the spline bulge past them between samples.
+        conditions). More gives the optimiser more freedom and costs time. ``None``
+        (default): 6, or 8 on a one-segment ``min_time`` mission (:meth:`resolved`).
+    samples_per_span : int or None
+        Collocation samples per knot span of the spline (uniform in normalised time):
+        the min-time optimum rides its limits over whole intervals and a sparser grid lets
+        the spline bulge past them between samples. ``None`` (default): 8, or 16 on a
+        one-segment ``min_time`` mission with rotor limits (:meth:`resolved`).
     dense_dt : float
         Step (s) of the exact post-solve check of every constraint, default 0.002 (<= 0.01);
         at 5 ms one of 200 random missions slipped a 0.27 % body-rate overshoot between checks.
@@ -70,10 +92,11 @@ class PlanOptions:
         Ipopt ``max_iter``, default 500.
     print_level : int
         Ipopt ``print_level`` (0..12), default 0.
-    smoothness_weight : float
+    smoothness_weight : float or None
         Weight of the normalised smoothness regulariser in ``min_time`` (relative to the
-        normalised duration), default 1e-2 (measured: 1e-3 gives 0.4-3.3 % shorter
-        durations but about twice the exact-Hessian iterations on 4 and 8 waypoints).
+        normalised duration). ``None`` (default): 1e-2, or 1e-3 on a one-segment
+        ``min_time`` mission (:meth:`resolved`; measured: 1e-3 gives 0.4-3.3 % shorter
+        durations on 4 and 8 waypoints but about twice the exact-Hessian iterations).
     default_max_tilt_deg : float or None
         Tilt limit (deg) applied when the mission sets none, default 60. Without it the
         min-time optimum tilts past 110 deg with the load above the quadrotor.
@@ -114,8 +137,8 @@ class PlanOptions:
 
     sample_dt: float = 0.01
     degree: int = 7
-    ctrl_per_segment: int = 6
-    samples_per_span: int = 8
+    ctrl_per_segment: Optional[int] = None
+    samples_per_span: Optional[int] = None
     dense_dt: float = 0.002
     check_tol: float = 1e-3
     max_refinements: int = 3
@@ -124,7 +147,7 @@ class PlanOptions:
     tol: float = 1e-6
     max_iter: int = 500
     print_level: int = 0
-    smoothness_weight: float = 1e-2
+    smoothness_weight: Optional[float] = None
     default_max_tilt_deg: Optional[float] = 60.0
     default_max_cable_angle_deg: Optional[float] = 70.0
     default_tension_fraction: float = 0.1
@@ -148,15 +171,17 @@ class PlanOptions:
                 raise InvalidInputError(f"option {f.name} must be finite, got {v!r}")
         for name in ("degree", "ctrl_per_segment", "samples_per_span", "max_refinements",
                      "max_iter", "print_level", "free_durations", "resolution_levels"):
+            if getattr(self, name) is None:
+                continue
             _check(float(getattr(self, name)).is_integer(),
                    f"option {name} must be an integer, got {getattr(self, name)!r}")
             object.__setattr__(self, name, int(getattr(self, name)))
         _check(0 < self.sample_dt <= 1.0,
                f"option sample_dt must be in (0, 1] s, got {self.sample_dt}")
         _check(7 <= self.degree <= 11, f"option degree must be in 7..11, got {self.degree}")
-        _check(1 <= self.ctrl_per_segment <= 40,
+        _check(self.ctrl_per_segment is None or 1 <= self.ctrl_per_segment <= 40,
                f"option ctrl_per_segment must be in 1..40, got {self.ctrl_per_segment}")
-        _check(2 <= self.samples_per_span <= 64,
+        _check(self.samples_per_span is None or 2 <= self.samples_per_span <= 64,
                f"option samples_per_span must be in 2..64, got {self.samples_per_span}")
         _check(0 < self.dense_dt <= 0.01,
                f"option dense_dt must be in (0, 0.01] s, got {self.dense_dt}")
@@ -172,7 +197,7 @@ class PlanOptions:
                f"option max_iter must be in 1..10000, got {self.max_iter}")
         _check(0 <= self.print_level <= 12,
                f"option print_level must be in 0..12, got {self.print_level}")
-        _check(0 <= self.smoothness_weight <= 1.0,
+        _check(self.smoothness_weight is None or 0 <= self.smoothness_weight <= 1.0,
                f"option smoothness_weight must be in [0, 1], got {self.smoothness_weight}")
         if self.default_max_tilt_deg is not None:
             _check(0 < self.default_max_tilt_deg < 90,
@@ -200,6 +225,36 @@ class PlanOptions:
         _check(not (self.yaw == "joint" and self.free_durations),
                "option yaw = 'joint' cannot be combined with free_durations = 1 (the "
                "per-segment NLP has no yaw variables); use one of them")
+
+    def resolved(self, mission) -> "PlanOptions":
+        """A copy with every ``None`` (automatic) option replaced by its value for ``mission``.
+
+        The one rule of the automatic defaults (:data:`SPLINE_DEFAULTS`,
+        :data:`ONE_SEGMENT_DEFAULTS`): a ``min_time`` mission with two waypoints, no
+        passage time and no obstacle (a one-segment move, e.g. rest-to-rest) gets 8 control
+        points, the smoothness weight 1e-3 and, with rotor limits, 16 samples per span;
+        every other mission 6, 1e-2 and 8. Values the user set are kept. Idempotent.
+
+        Measured (``docs/mintime.md``, "One-segment moves"; 3 m, 1 m, 5 m and a 3-D
+        diagonal move, with and without rotor limits, CPU of one cold ``plan`` call):
+        against 6 / 1e-2 / 8 every one of the eight moves is 1.1-3.6 % shorter
+        (rest_to_rest 1.9117 -> 1.8688 s with rotor limits, 1.8017 -> 1.7377 s without);
+        the CPU summed over the rotor-limited moves 12.9 -> 11.2 s (16 samples per span: the
+        rotor rows, which depend on x_L^(6), slip 1.2-1.8 % of their scale between 8
+        samples, so 8 needed a second, doubled-grid solve), without rotor limits 1.65 ->
+        2.0 s. More control points (10-30) are shorter still but L-BFGS then needs
+        75-500 iterations or fails; an obstacle makes the move non-convex (the obstacle
+        example with rotor limits ended 1.1 % longer), so it keeps the general defaults.
+        """
+        auto = {f: v for f, v in SPLINE_DEFAULTS.items() if getattr(self, f) is None}
+        if not auto:
+            return self
+        if _one_segment_move(mission):
+            auto.update({f: v for f, v in ONE_SEGMENT_DEFAULTS.items() if f in auto})
+            lim = getattr(mission, "limits", None)
+            if "samples_per_span" in auto and getattr(lim, "rotor_thrust_max", None) is not None:
+                auto["samples_per_span"] = ONE_SEGMENT_ROTOR_SAMPLES
+        return replace(self, **auto)
 
     def replace(self, **changes) -> "PlanOptions":
         """A validated copy with some options changed (unknown names raise)."""

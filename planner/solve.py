@@ -109,6 +109,9 @@ class _Problem:
 
     def __init__(self, mission, opts: PlanOptions, lim: ResolvedLimits, samples_per_span,
                  hessian: str = "lbfgs"):
+        opts = opts.resolved(mission)
+        if samples_per_span is None:
+            samples_per_span = opts.samples_per_span
         self.mission, self.opts, self.lim = mission, opts, lim
         self.hessian = hessian
         self.pos, self.vel, self.times = _waypoint_arrays(mission)
@@ -388,6 +391,7 @@ def plan(mission, options: PlanOptions | None = None, *, progress=None) -> PlanR
         opts = options
     if not isinstance(opts, PlanOptions):
         raise InvalidInputError(f"options must be a PlanOptions, got {type(opts).__name__}")
+    opts = opts.resolved(mission)        # the automatic spline options (one-segment rule)
     if progress is not None and not callable(progress):
         raise InvalidInputError("progress must be callable(iteration, objective, inf_pr)")
     lim = resolve_limits(mission, opts)

@@ -82,7 +82,7 @@ def test_the_nlps_have_no_sixth_derivative_end_rows():
 
     assert END_ORDERS == (0, 1, 2, 3, 4, 5) and N_END_ROWS == 6
     m = load_example("rest_to_rest")
-    opts = PlanOptions()
+    opts = PlanOptions().resolved(m)
     prob = _Problem(m, opts, resolve_limits(m, opts), opts.samples_per_span)
     sv, _ = get_solver(prob.structure, 0, opts.max_iter, opts.tol)
     seg, _ = get_seg_solver(seg_structure(prob, [20], opts.samples_per_span),

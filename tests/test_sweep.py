@@ -2,7 +2,7 @@
 
 The sweeps run for real: a LocalCluster of 2 (and 1) worker processes started by the CLI,
 and an existing cluster (``dask scheduler`` + ``dask worker`` subprocesses on 127.0.0.1).
-The plan is rest_to_rest (1.91 s of flight, ~0.1 s per flight with the compiled simulator).
+The plan is rest_to_rest (1.87 s of flight, ~0.1 s per flight with the compiled simulator).
 """
 
 from __future__ import annotations
