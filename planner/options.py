@@ -239,9 +239,9 @@ class PlanOptions:
         diagonal move, with and without rotor limits, CPU of one cold ``plan`` call):
         against 6 / 1e-2 / 8 every one of the eight moves is 1.1-3.6 % shorter
         (rest_to_rest 1.9117 -> 1.8688 s with rotor limits, 1.8017 -> 1.7377 s without);
-        the CPU summed over the rotor-limited moves 12.9 -> 11.2 s (16 samples per span: the
-        rotor rows, which depend on x_L^(6), slip 1.2-1.8 % of their scale between 8
-        samples, so 8 needed a second, doubled-grid solve), without rotor limits 1.65 ->
+        the CPU summed over the four rotor-limited moves 13.1 -> 10.8 s (16 samples per span:
+        the rotor rows, which depend on x_L^(6), slip 1.2-1.8 % of their scale between 8
+        samples, so 8 needed a second, doubled-grid solve), without rotor limits 1.7 ->
         2.0 s. More control points (10-30) are shorter still but L-BFGS then needs
         75-500 iterations or fails; an obstacle makes the move non-convex (the obstacle
         example with rotor limits ended 1.1 % longer), so it keeps the general defaults.

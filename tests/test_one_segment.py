@@ -68,3 +68,16 @@ def test_one_segment_defaults_plan_a_shorter_rest_to_rest_move():
     assert auto.stats["strategy"] == f"lbfgs/ctrl{ONE_SEGMENT_DEFAULTS['ctrl_per_segment']}"
     assert auto.duration < general.duration * 0.98
     assert min(auto.stats["dense_check_margins"].values()) >= -auto.options.check_tol
+
+
+def test_the_one_segment_benchmark_runs_a_move():
+    from benchmarks.one_segment import GOALS, moves, run_move
+
+    [(label, m)] = moves(["x1/n"])
+    assert label == "x1/n" and tuple(m.waypoints[-1].position) == GOALS["x1"]
+    assert m.limits.rotor_thrust_max is None
+    r = run_move(m, {})
+    assert r["status"] == "ok" and r["cpu_s"] > 0
+    assert r["spline"] == (ONE_SEGMENT_DEFAULTS["ctrl_per_segment"],
+                           SPLINE_DEFAULTS["samples_per_span"],
+                           ONE_SEGMENT_DEFAULTS["smoothness_weight"])
