@@ -128,8 +128,10 @@ def test_rest_to_rest_min_time(r2r):
 #: the collocation ramps M up over the first interval: measured 2.035 s against the flat
 #: 1.802 s (+13 %; 2.037 s when the flat ends also pinned x_L^(6)); at 24 intervals it is
 #: 1.801 s (but ~700 Ipopt iterations, 27 s CPU), with M free at its rest nodes 1.710 s at
-#: 12 intervals (681 iterations, and an 8-interval 1 m move no longer converges).
-COARSE_MESH_GAP = 1.15
+#: 12 intervals (681 iterations, and an 8-interval 1 m move no longer converges). With the
+#: one-segment spline defaults (PlanOptions.resolved: 8 control points, smoothness 1e-3) the
+#: flat plan is 1.738 s: +17 %.
+COARSE_MESH_GAP = 1.2
 
 
 def test_min_time_matches_or_beats_flat(r2r):
