@@ -40,8 +40,11 @@ START_INTERVALS = 12
 #: Largest mesh ``CollocationOptions`` accepts (intervals per segment).
 MAX_INTERVALS = 400
 
-#: The two flat methods compared: name -> ``PlanOptions`` changes.
-FLAT_METHODS = {"flat_default": {}, "flat_free": {"free_durations": 1}}
+#: The flat methods compared (name -> ``PlanOptions`` changes): the default (free passage
+#: times, planner.passage), the square-root-of-distance allocation of earlier versions, and
+#: the per-segment NLP.
+FLAT_METHODS = {"flat_default": {}, "flat_fixed": {"allocation": "fixed"},
+                "flat_free": {"free_durations": 1}}
 
 #: Mission names of the comparison (``zigzag_N`` = :func:`benchmarks.cases.scaling_mission`).
 MISSIONS = ("rest_to_rest", "waypoints_3d", "zigzag_4", "zigzag_8")

@@ -58,6 +58,14 @@ def _num(x, spec=".4f") -> str:
     return _fmt(x if x is not None else math.nan, spec)
 
 
+def _methods_ran(flat_dicts) -> list:
+    """The flat methods present in any of ``flat_dicts``, in :data:`FLAT_METHODS` order."""
+    seen = set()
+    for f in flat_dicts:
+        seen.update(f)
+    return [m for m in cv.FLAT_METHODS if m in seen]
+
+
 def markdown(results: dict) -> str:
     """The tables of a results dict (missions, collocation levels, scaling series)."""
     lines = ["# Flat planner vs converged full-state collocation (issue 12)", "",
@@ -67,17 +75,19 @@ def markdown(results: dict) -> str:
              f"segment until the duration changes < {100 * cv.REL_TOL:g} %.", ""]
     missions = results.get("missions") or []
     if missions:
+        ran = _methods_ran(row["flat"] for row in missions)
+        head = "".join(f"{m.replace('_', ' ')} T s | gap | CPU s | colloc/flat CPU | "
+                       for m in ran)
         lines += ["## Missions", "",
                   "| mission | rotor rows | collocation T s (intervals, converged) | colloc "
-                  "CPU s | flat default T s | gap | CPU s | colloc/flat CPU | flat free T s "
-                  "| gap | CPU s | colloc/flat CPU |", "|" + "---|" * 12]
+                  "CPU s | " + head, "|" + "---|" * (4 + 4 * len(ran))]
         for row in missions:
             c = row["collocation"]
             conv = ("converged" if c["converged"] else f"NOT converged: {c['stop_reason']}")
             cells = [row["label"].split("/")[0], "yes" if row["rotor_rows"] else "no",
                      f"{_num(c['duration_s'])} ({c['reference_intervals']}, {conv})",
                      _num(c["cpu_s"], ".1f")]
-            for m in ("flat_default", "flat_free"):
+            for m in ran:
                 r = row["flat"].get(m)
                 if r is None:
                     cells += ["-"] * 4
@@ -116,16 +126,18 @@ def markdown(results: dict) -> str:
                 if "cpu_cap_s" in f:
                     caps.setdefault(m, set()).add(f"{f['cpu_cap_s']:g}")
         cap_text = ", ".join(f"{m} {'/'.join(sorted(v))} s" for m, v in caps.items())
+        sc_ran = _methods_ran(r["flat"] for r in sc["rows"])
         lines += ["## Scaling series (zig-zag, min_time, no rotor rows)", "",
                   f"CPU caps per flat call: {cap_text}; collocation (default mesh, its own "
                   f"refinement) capped at {_num(sc.get('colloc_cap_s'), 'g')} s CPU. After a "
                   "cap the "
                   "larger sizes are skipped for that method.", "",
-                  "| waypoints | flat default T s | CPU s | flat free T s | CPU s | "
-                  "collocation (12/seg) T s | CPU s |", "|" + "---|" * 7]
+                  "| waypoints | " + "".join(f"{m.replace('_', ' ')} T s | CPU s | "
+                                             for m in sc_ran)
+                  + "collocation (12/seg) T s | CPU s |", "|" + "---|" * (3 + 2 * len(sc_ran))]
         for r in sc["rows"]:
             cells = [str(r["n_waypoints"])]
-            for m in ("flat_default", "flat_free"):
+            for m in sc_ran:
                 f = r["flat"].get(m, {"status": "-"})
                 ok = f["status"] == "ok"
                 cells += [_num(f["duration_s"]) if ok else f["status"],

@@ -399,10 +399,7 @@ _SOLVERS: dict = {}
 def get_solver(st: Structure, print_level: int, max_iter: int, tol: float,
                with_callback: bool = False) -> tuple[_Solver, bool]:
     """Solver for structure ``st``, built once per process (returns ``(solver, was_cached)``).
-
-    ``with_callback`` is ignored: every solver carries the progress callback (idle unless
-    a ``progress`` callable is given), so a progress run reuses the cached solver.
-    """
+    ``with_callback`` is ignored: every solver carries the progress callback."""
     key = (st, print_level, max_iter, tol)
     if key in _SOLVERS:
         return _SOLVERS[key], True
@@ -473,21 +470,30 @@ def join_x(st: Structure, P, cy, s, tau_int=None) -> np.ndarray:
     return np.concatenate(parts)
 
 
-def solve_nlp(sv: _Solver, inp: NLPInput, progress=None) -> dict:
-    """Run Ipopt once; returns x, status, stats (no exceptions for solver failures)."""
+def solve_nlp(sv: _Solver, inp: NLPInput, progress=None, budget=None, max_violation=None):
+    """Run Ipopt once; returns x, status, stats (no exceptions for solver failures).
+
+    ``budget``: stop after this many iterations, ``max_violation``: when an iterate violates a
+    row's bounds by more (status ``Maximum_Iterations_Exceeded`` either way, as at Ipopt's own
+    ``max_iter``, which is fixed when the cached solver is built).
+    """
     p = pack_params(sv, inp)
     cb = sv.callback
     if cb is not None:
         cb.target = progress
         cb.lbg, cb.ubg = inp.lbg, inp.ubg
         cb.iteration = 0
+        cb.calls, cb.budget, cb.budget_hit, cb.max_violation = 0, budget, False, max_violation
     t0 = time.perf_counter()
     res = sv.solver(x0=inp.x0, p=p, lbx=inp.lbx, ubx=inp.ubx, lbg=inp.lbg, ubg=inp.ubg)
     wall = time.perf_counter() - t0
     st = sv.solver.stats()
+    status = str(st.get("return_status", "unknown"))
     if cb is not None:
+        cb.budget = cb.max_violation = None
+        if cb.budget_hit and status == "User_Requested_Stop":
+            status = "Maximum_Iterations_Exceeded"
         cb.target = None
     return {"x": np.array(res["x"]).ravel(), "g": np.array(res["g"]).ravel(),
-            "f": float(res["f"]), "status": str(st.get("return_status", "unknown")),
-            "success": bool(st.get("success", False)), "iterations": int(st.get("iter_count", 0)),
-            "solve_time_s": wall}
+            "f": float(res["f"]), "status": status, "success": bool(st.get("success", False)),
+            "iterations": int(st.get("iter_count", 0)), "solve_time_s": wall}

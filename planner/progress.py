@@ -25,6 +25,14 @@ class ProgressCallback(StopRequest, ca.Callback):   # StopRequest: Ctrl-C (issue
         self.lbg = None
         self.ubg = None
         self.iteration = 0
+        #: stop the running solve after this many iterations (None: Ipopt's max_iter only);
+        #: ``calls`` counts the iterations of the running solve, ``budget_hit`` whether it stopped
+        self.budget = None
+        self.calls = 0
+        self.budget_hit = False
+        #: stop the running solve when the largest bound violation of g exceeds this (None:
+        #: never; a warm-started solve that wanders off)
+        self.max_violation = None
         self.construct(name, {})
 
     def get_n_in(self):
@@ -45,12 +53,20 @@ class ProgressCallback(StopRequest, ca.Callback):   # StopRequest: Ctrl-C (issue
     def eval(self, arg):
         if StopRequest.stop_now():       # Ctrl-C (issue 14): Ipopt stops, User_Requested_Stop
             return [1]
-        if self.target is not None:
+        self.calls += 1
+        if self.budget is not None and self.calls > self.budget:
+            self.budget_hit = True       # an iteration budget (deterministic, unlike CPU time)
+            return [1]
+        if self.target is not None or self.max_violation is not None:
             names = ca.nlpsol_out()
             gval = arg[names.index("g")].full().ravel()
             inf_pr = 0.0
             if self.lbg is not None and gval.size:
                 inf_pr = float(max(0.0, np.max(self.lbg - gval), np.max(gval - self.ubg)))
+            if self.max_violation is not None and inf_pr > self.max_violation:
+                self.budget_hit = True
+                return [1]
+        if self.target is not None:
             fval = float(arg[names.index("f")])
             it = self.iteration
             self.iteration += 1

@@ -113,6 +113,13 @@ MAX_RECENTRES = 3
 #: the free stage on, waypoints_3d with rotor rows failed and fell back to the fixed
 #: allocation (4.170 s), hence a separate stage that falls back to the free one.
 POLISH_WEIGHT_FACTOR = 0.1
+#: Iteration budget of each polish solve and the bound violation (of the NLP's normalised
+#: rows) at which it is given up. Measured: the polishes that converge take 25-86 iterations
+#: on 4-8 waypoints and violate a row by at most 0.98 on the way (zig-zag of 8); on 16
+#: zig-zag waypoints the polish wandered off (violation 1.4 at iteration 7, 231 at 13) and
+#: ran into Ipopt's 250 iterations at 2.3 s CPU each before handing on the free stage's plan.
+POLISH_MAX_ITER = 150
+POLISH_MAX_VIOLATION = 10.0
 
 
 def _stages(free: bool, fixed_s: bool) -> list:
@@ -167,7 +174,9 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
         inp = _nlp_input(pr, sv, P0, T0, tau_wp, mode, fixed_s, gram, factor)
         if warm:
             inp.x0 = join_x(pr.structure, P, cy, s, tau_wp[1:-1])
-        res = solve_nlp(sv, inp, progress)
+        polish = name == "polish"
+        res = solve_nlp(sv, inp, progress, POLISH_MAX_ITER if polish else None,
+                        POLISH_MAX_VIOLATION if polish else None)
         stats["iterations"] += res["iterations"]
         stats["solve_time_s"] += res["solve_time_s"]
         stats["refinements"] = refinement

@@ -184,8 +184,8 @@ def test_narrow_windows_are_recentred(monkeypatch, zigzag_plans):
 def test_failed_free_stage_falls_back_to_the_fixed_allocation(monkeypatch, zigzag_plans):
     real = solve_mod.solve_nlp
 
-    def failing(sv, inp, progress=None):
-        res = real(sv, inp, progress)
+    def failing(sv, inp, progress=None, *limits):
+        res = real(sv, inp, progress, *limits)
         if sv.structure.passage:
             res["status"] = "Maximum_Iterations_Exceeded"
         return res
@@ -195,3 +195,19 @@ def test_failed_free_stage_falls_back_to_the_fixed_allocation(monkeypatch, zigza
     res = plan(m, PlanOptions())
     assert res.stats["allocation"].startswith("fixed (free stage: Maximum_Iter")
     assert res.duration == pytest.approx(fixed.duration, rel=1e-6)
+
+
+@pytest.mark.parametrize("limit", ["POLISH_MAX_ITER", "POLISH_MAX_VIOLATION"])
+def test_polish_budget_stops_it_and_hands_on_the_free_stage(monkeypatch, zigzag_plans, limit):
+    """The polish stops at its iteration budget or at its violation guard (here both made
+    tiny) and the free stage's plan is returned: longer than the polished one (2.6503 s
+    against 2.6812 s, measured), through every waypoint."""
+    m, _, polished = zigzag_plans
+    assert [s[0] for s in polished.stats["allocation_stages"]] == ["fixed", "free", "polish"]
+    monkeypatch.setattr(solve_mod, limit, 2 if limit == "POLISH_MAX_ITER" else 1e-12)
+    res = plan(m, PlanOptions())
+    stage, status, iters = res.stats["allocation_stages"][-1]
+    assert stage == "polish" and status == "Maximum_Iterations_Exceeded" and iters <= 3
+    assert res.stats["allocation"] == "free (polish stage: Maximum_Iterations_Exceeded)"
+    assert res.duration > polished.duration * 1.005
+    assert _met_at_times(res) < WAYPOINT_TOL
