@@ -238,6 +238,10 @@ def _guess_duration(prob: _Problem, gram, T_lo: float):
         amax = min(amax, g * math.tan(math.radians(lim.tilt_deg)))
     amax *= 0.5
     tau = np.linspace(0, 1, 201)
+    # checked at the NLP's own collocation samples too: a guess that meets the limits only
+    # between them starts the NLP infeasible (measured at 32 zig-zag waypoints: 201 points
+    # are ~6 per segment and missed a body-rate violation of 84 % at the samples)
+    tau_check = np.union1d(tau, prob.structure.tau_colloc)
     tau_wp = _allocation(prob.pos, [None] * len(prob.pos), None)
     P = prob.min_snap(tau_wp, 1.0, gram)
     acc_tau = np.abs(np.einsum("nc,cd->nd", basis_matrix(prob.knots, prob.structure.degree,
@@ -246,7 +250,7 @@ def _guess_duration(prob: _Problem, gram, T_lo: float):
     for _ in range(60):
         P = prob.min_snap(tau_wp, T, gram)
         P, _extra = prob.detours(P, T, tau_wp, gram)
-        smp, _ = prob.evaluate(P, T, tau_wp, tau)
+        smp, _ = prob.evaluate(P, T, tau_wp, tau_check)
         m = check_samples(smp, lim)
         m = {k: v for k, v in m.items() if not k.startswith("obstacle")}
         if _margins_ok(m, 0.0):
@@ -396,11 +400,11 @@ def plan(mission, options: PlanOptions | None = None, *, progress=None) -> PlanR
     _prechecks(mission, lim, pos, vel)
     mode = mission.objective.mode
     stats = {"iterations": 0, "solve_time_s": 0.0, "setup_time_s": 0.0, "refinements": 0}
-    t0 = time.perf_counter()
-    sv0, cached = get_solver(prob.structure, opts.print_level, opts.max_iter, opts.tol,
-                             progress is not None)
-    stats["setup_time_s"] += 0.0 if cached else time.perf_counter() - t0
-    gram = sv0.gram
+    # the smoothness Gram matrix of the solver's structure (the same numbers as its
+    # ``_Solver.gram``) without building that solver: the min_time cascade with 3+
+    # waypoints starts with another structure (exact Hessian) and needs this one only
+    # after a failure (measured: 0.15-0.35 s of set-up at 8-32 zig-zag waypoints)
+    gram = derivative_gram(prob.knots, prob.structure.degree, prob.structure.smoothness_order)
     T_lo = _min_duration_bound(mission, lim, pos, vel)
     fixed_T = mission.objective.duration if mode == "fixed_time" else times[-1]
     if mode != "fixed_time" and fixed_T is not None:
