@@ -44,3 +44,19 @@ def test_gram_without_building_the_solver_is_the_solvers():
     sv, _ = get_solver(st, opts.print_level, opts.max_iter, opts.tol)
     np.testing.assert_array_equal(derivative_gram(prob.knots, st.degree, st.smoothness_order),
                                   sv.gram)
+
+
+def test_breakdown_counts_every_solve_and_restores_the_planner():
+    import json
+
+    import planner.nlp as nlp
+    import planner.solve as solve_mod
+    from benchmarks.mintime_breakdown import breakdown
+
+    before = (nlp.solve_nlp, solve_mod.solve_nlp, solve_mod._guess_duration, nlp._build)
+    lines = []
+    out = breakdown(3, echo=lines.append)
+    rows = [json.loads(s) for s in lines[:-1]]
+    assert rows and sum(r["iterations"] for r in rows) == out["iterations"]
+    assert out["build_s"] > 0 and out["guess_s"] > 0 and out["solve_s"] > 0
+    assert (nlp.solve_nlp, solve_mod.solve_nlp, solve_mod._guess_duration, nlp._build) == before
