@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import casadi as ca
 import numpy as np
 import pytest
+from hessian_check import callback_and_ad_hessians  # tests/hessian_check.py
 
 import planner.refine as solve_mod
 from benchmarks.cases import scaling_mission
@@ -91,17 +91,7 @@ def test_exact_hessian_with_passage_times_matches_automatic_differentiation(yaw)
     x[st.i_s] = 1.0
     lo, hi = window_bounds(kn, d, wins)
     x[st.i_s + 1:] = lo + (hi - lo) * rng.uniform(0.2, 0.8, 3)
-    p = rng.normal(size=sv.n_p) * 0.1
-    p[sv.p_layout["veh"]] = [0.5, 0.087, 1.0, 9.81, 0.00232, 0, 0, 0.00232, 0, 0.004]
-    p[sv.p_layout["T0"]] = 3.0
-    p[sv.p_layout["w"]] = [1.0, 0.3, 0.01]
-    lam_g, lam_f = rng.normal(size=sv.n_g), 0.7
-    X, Pp, L = ca.MX.sym("x", sv.n_x), ca.MX.sym("p", sv.n_p), ca.MX.sym("l", sv.n_g)
-    out = sv.solver.oracle()(x=X, p=Pp)
-    H = ca.Function("H", [X, Pp, L], [ca.hessian(lam_f * out["f"] + ca.dot(L, out["g"]), X)[0]])
-    ref = np.array(ca.DM(H(x, p, lam_g)).full())
-    got = np.array(ca.DM(sv.hess_cb(x, p, lam_f, lam_g)).full())
-    got = got + np.triu(got, 1).T
+    got, ref = callback_and_ad_hessians(sv, x, rng)
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
     tau = slice(st.i_s + 1, st.n_x)                       # the passage block on its own scale
     assert np.abs(ref[tau]).max() > 0

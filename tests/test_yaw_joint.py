@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hessian_check import callback_and_ad_hessians  # tests/hessian_check.py
 
 from dynamics.errors import InvalidInputError
 from dynamics.flatness import FlatnessMap
@@ -206,8 +207,6 @@ def test_sample_hessian_matches_automatic_differentiation(yaw):
     """The per-sample exact Lagrangian Hessian (:class:`planner.sample_hessian.SampleHessian`),
     with and without the yaw variables, equals casadi's AD Hessian of the whole NLP's
     Lagrangian (relative 1e-12) at an arbitrary point with arbitrary multipliers."""
-    import casadi as ca
-
     from planner.limits import active_rows
     from planner.nlp import Structure, get_solver
 
@@ -219,17 +218,7 @@ def test_sample_hessian_matches_automatic_differentiation(yaw):
     rng = np.random.default_rng(1)
     x = rng.normal(size=sv.n_x) * 0.3
     x[-1] = 1.0
-    p = rng.normal(size=sv.n_p) * 0.1
-    p[sv.p_layout["veh"]] = [0.5, 0.087, 1.0, 9.81, 0.00232, 0, 0, 0.00232, 0, 0.004]
-    p[sv.p_layout["T0"]] = 3.0
-    p[sv.p_layout["w"]] = [1.0, 0.3, 0.01]
-    lam_g, lam_f = rng.normal(size=sv.n_g), 0.7
-    X, Pp, L = ca.MX.sym("x", sv.n_x), ca.MX.sym("p", sv.n_p), ca.MX.sym("l", sv.n_g)
-    out = sv.solver.oracle()(x=X, p=Pp)
-    H = ca.Function("H", [X, Pp, L], [ca.hessian(lam_f * out["f"] + ca.dot(L, out["g"]), X)[0]])
-    ref = np.array(ca.DM(H(x, p, lam_g)).full())
-    got = np.array(ca.DM(sv.hess_cb(x, p, lam_f, lam_g)).full())
-    got = got + np.triu(got, 1).T                        # the callback returns the upper part
+    got, ref = callback_and_ad_hessians(sv, x, rng)
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
     if yaw:                                              # the yaw block on its own scale
         y = slice(3 * st.n_ctrl, 4 * st.n_ctrl)
