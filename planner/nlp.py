@@ -356,8 +356,8 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
         lam_g = ca.MX.sym("lam_g", g.numel())
         H = lam_f * ca.hessian(J, x)[0]
         if st.hessian == "exact" or st.passage:
-            # exact Hessian of the objective and of the (bilinear) boundary rows; the
-            # collocation part is added per sample by the callback
+            # exact Hessian of the objective and of the boundary/waypoint rows (with free
+            # passage times also for "objective"); the samples' part is the callback's
             n_lin = g_lin.numel()
             H = H + ca.hessian(ca.dot(lam_g[:n_lin], g_lin), x)[0]
         hess_rest = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [ca.triu(H)],

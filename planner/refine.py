@@ -123,7 +123,12 @@ POLISH_MAX_VIOLATION = 10.0
 
 
 def _stages(free: bool, fixed_s: bool) -> list:
-    """``[(name, passage times free, smoothness weight factor), ...]`` of one allocation."""
+    """``[(name, passage times free, smoothness weight factor), ...]`` of one allocation.
+
+    The free stage starts from the fixed allocation's optimum: from the min-snap guess the
+    exact Hessian with free passage times took huge first steps and failed (waypoints_3d,
+    250 iterations).
+    """
     if not free:
         return [("fixed", False, 1.0)]
     out = [("fixed", False, 1.0), ("free", True, 1.0)]
@@ -148,9 +153,8 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
     :data:`MAX_RECENTRES` times). A stage that fails hands on the last successful stage's
     optimum (``stats["allocation"]``: "free" or "fixed", with the failed stage and its status
     after a fall-back; ``stats["allocation_stages"]``: (stage, status, iterations) of every
-    solve). The grid
-    is refined after the last stage. ``res["tau_wp"]`` is the allocation of the returned
-    solution.
+    solve). The grid is refined after the last stage. ``res["tau_wp"]`` is the allocation of
+    the returned solution.
     """
     opts = prob.opts
     sps = opts.samples_per_span
@@ -189,9 +193,7 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
         if res["status"] not in SUCCESS:
             if not done:
                 return None, _checked(pr, P, T0 / s, tau_wp, cy)[1], res
-            # this stage failed: go on from the last successful one's optimum (no later
-            # stage); measured: free passage times from the min-snap guess (instead of the
-            # fixed allocation's optimum) fail on waypoints_3d in 250 iterations
+            # this stage failed: go on from the last successful one's optimum (no later stage)
             failed = res["status"]
             pr, (P, cy, s, tau_wp), res, k = done.pop()
             stats["allocation"] = f"{_label(stages[k])} ({name} stage: {failed})"
