@@ -38,19 +38,20 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from functools import lru_cache
 
 import casadi as ca
 import numpy as np
 import scipy.sparse
 
-from dynamics.flatness import N_PARAMS, N_XL_DERIVS, flatness_function
+from dynamics.flatness import N_PARAMS, N_XL_DERIVS
 
 from .boundary import END_ORDERS, N_END_ROWS, YAW_ROW_ORDERS
 from .ipopt import ipopt_solver
-from .limits import n_parameters, nlp_rows, row_names
+from .limits import n_parameters, row_names
 from .passage import passage_rows
 from .progress import ProgressCallback
+from .sample_functions import point_function as _point_function
+from .sample_functions import point_hessian as _point_hessian
 from .sample_hessian import IZ_C, N_YD, NZ_LOAD, SampleHessian
 from .spline import basis_matrix, clamped_uniform_knots, derivative_gram
 
@@ -130,63 +131,6 @@ class Structure:
     def con_names(self) -> list[str]:
         """Names of the per-sample constraints, in row order."""
         return row_names(self.rows)
-
-
-def _jet_vars(Ytau, c, Ptau, yaw: bool):
-    """The variables a sample's derivatives are taken with: ``z = (vec Y, c[, psi_tau])``
-    (22 entries, 25 with the yaw jet)."""
-    return ca.vertcat(ca.vec(Ytau), c, *([ca.vec(Ptau)] if yaw else []))
-
-
-@lru_cache(maxsize=32)
-def _point_function(rows: tuple, yaw: bool = False) -> ca.Function:
-    """Per-sample constraint vector and its Jacobian, as SX Functions.
-
-    Inputs are the jet in normalised time ``Y`` (3x7, column k = d^k x_L / dtau^k), the yaw
-    jet in normalised time (1x3), the time scale ``c = 1/T`` (so x_L^(k) = c^k Y_k and
-    psi^(k) = c^k psi_tau_k), the
-    vehicle vector and the limit parameters ``lp`` (bounds' scales, obstacle centres, the
-    inverse mixer: :func:`planner.limits.row_parameters`); every row is O(1) at its limit.
-    Returns ``(point, point_jac)``: ``point_jac`` gives ``[g, dg/dz]`` with
-    ``z = (vec Y, c)``, or ``(vec Y, c, psi_tau)`` with ``yaw`` (a joint yaw).
-    """
-    Ytau = ca.SX.sym("Y", 3, N_XD)
-    Ptau = ca.SX.sym("psi_tau", 1, 3)
-    c = ca.SX.sym("c")
-    p = ca.SX.sym("p", N_PARAMS)
-    lp = ca.SX.sym("lp", max(n_parameters(rows), 1))
-    X = ca.horzcat(*[Ytau[:, k] * c ** k for k in range(N_XD)])
-    Y = ca.horzcat(Ptau[0], Ptau[1] * c, Ptau[2] * c * c)
-    out = flatness_function()(xL_d=X, psi_d=Y, p=p)
-    gv = ca.vertcat(*nlp_rows(out, lp, p, rows))
-    ins = [Ytau, Ptau, c, p, lp]
-    names = ["Y", "psi_tau", "c", "p", "lp"]
-    point = ca.Function("plan_point", ins, [gv], names, ["g"], {"cse": True})
-    z = _jet_vars(Ytau, c, Ptau, yaw)
-    # reverse mode, one row gradient per constraint (9 rows, 22 inputs, 25 with the yaw):
-    # measured 17584 -> 10359 instructions and 69 -> 43 ms per 1000 samples with the rotor
-    # rows (CPU)
-    jac = ca.vertcat(*[ca.gradient(gv[i], z).T for i in range(gv.numel())])
-    point_jac = ca.Function("plan_point_jac", ins, [gv, jac], names, ["g", "jac"], {"cse": True})
-    return point, point_jac
-
-
-@lru_cache(maxsize=32)
-def _point_hessian(rows: tuple, yaw: bool = False) -> ca.Function:
-    """Hessian of ``lam . g`` (one sample) with respect to ``z = (vec Y, c)``, 22 x 22, or
-    ``z = (vec Y, c, psi_tau)``, 25 x 25, with ``yaw``.
-
-    Same inputs as :func:`_point_function` plus the sample's multipliers ``lam``.
-    """
-    point, _ = _point_function(rows)
-    ins = [ca.SX.sym(point.name_in(i), point.sparsity_in(i)) for i in range(point.n_in())]
-    lam = ca.SX.sym("lam", point.size1_out(0))
-    gv = point(*ins)
-    z = _jet_vars(ins[0], ins[2], ins[1], yaw)
-    H = ca.densify(ca.hessian(ca.dot(lam, gv), z)[0])   # dense: buffers are read as (nz, nz)
-    return ca.Function("plan_point_hess", ins + [lam], [H],
-                       [point.name_in(i) for i in range(point.n_in())] + ["lam"], ["H"],
-                       {"cse": True})
 
 
 @dataclass
@@ -300,7 +244,7 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
     else:
         psi = ca.reshape(p[p_layout["psi"]], 1, 3 * N)                # tau yaw jets
     lp = p[p_layout["lp"]]
-    point, point_jac = _point_function(st.rows, st.yaw)
+    point, point_jac = _point_function(st.rows, st.yaw, st.hessian == "exact")
     args = (Yin, psi, ca.repmat(c, 1, N), ca.repmat(veh, 1, N), ca.repmat(lp, 1, N))
     gc = point.map(N, "serial")(*args)                                # n_con x N
     add("colloc", ca.vec(gc))
@@ -346,6 +290,9 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
     opts = {"ipopt": dict(_IPOPT_BASE, print_level=print_level, max_iter=max_iter, tol=tol,
                           acceptable_tol=max(tol * 100, 1e-6), acceptable_iter=10),
             "print_time": False, "error_on_fail": False,
+            # no parametric sensitivities: lam_p would differentiate the compiled per-sample
+            # Functions (planner.sample_functions), which carry no derivatives
+            "calc_lam_p": False, "no_nlp_grad": True,
             # MX with sparse basis matrices: as fast to evaluate as the SX expansion and
             # 10x cheaper to build (measured)
             "expand": False}

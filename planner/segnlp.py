@@ -194,7 +194,7 @@ def _colloc_part(st, blocks, x, p, p_layout, n_con):
     Yin = ca.mtimes(_dm(Bs), P).T                                          # 3 x 7N
     psi = ca.reshape(p[p_layout["psi"]], 1, 3 * N)
     veh, lp = p[p_layout["veh"]], p[p_layout["lp"]]
-    point, point_jac = _point_function(st.rows)
+    point, point_jac = _point_function(st.rows, False, True)
     args = (Yin, psi, cs, ca.repmat(veh, 1, N), ca.repmat(lp, 1, N))
     gc = point.map(N, "serial")(*args)
     gcj, Jm = point_jac.map(N, "serial")(*args)

@@ -36,6 +36,7 @@ from .passage import free_allocation
 from .prechecks import _min_duration_bound, _prechecks
 from .refine import INFEASIBLE, SUCCESS, _solve_allocation, margins_ok
 from .result import PlanResult
+from .sample_functions import evaluation
 from .spline import basis_matrix, derivative_gram
 from .trajectory import FlatTrajectory
 from .yaw_joint import joint_yaw
@@ -353,6 +354,7 @@ def plan(mission, options: PlanOptions | None = None, *, progress=None) -> PlanR
         _fail(res, margins, mode)
     stats["nlp_objective"] = res["f"]
     stats["yaw_mode"] = "joint" if traj.yaw_control_points is not None else "profile"
+    stats["sample_functions"] = evaluation(prob.structure.rows, prob.structure.yaw)
     r = int(mission.objective.smoothness_order)
     P, T = traj.control_points, traj.duration
     G = derivative_gram(traj.knots, traj.degree, r)      # the returned spline's own basis

@@ -45,6 +45,7 @@ from .common import (  # noqa: F401 - the CLI's public helpers, re-exported
     PROG,
     Parser,
     UsageError,
+    core_messages,
     error,
     failure_message,
     info,
@@ -119,7 +120,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             names = ", ".join(parser.slung_commands)  # type: ignore[attr-defined]
             error(f"no command given; choose one of: {names} (see '{PROG} --help')")
             return EXIT_USAGE
-        return int(run(args))
+        with core_messages(bool(getattr(args, "quiet", False))):
+            return int(run(args))
     except KeyboardInterrupt:
         if debug:
             traceback.print_exc()

@@ -19,11 +19,13 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import logging
 import math
 import os
 import signal
 import sys
 import time
+import warnings
 from typing import Any, Callable, Iterator
 
 EXIT_OK = 0
@@ -59,6 +61,42 @@ def error(message: Any) -> None:
 def info(message: str) -> None:
     """A progress line on stderr."""
     print(f"{PROG}: {message}", file=sys.stderr, flush=True)
+
+
+class _InfoHandler(logging.Handler):
+    def emit(self, record: logging.LogRecord) -> None:
+        info(one_line(record.getMessage()))
+
+
+@contextlib.contextmanager
+def core_messages(quiet: bool = False) -> Iterator[None]:
+    """Messages of the core on stderr as one ``slung: ...`` line each while a command runs:
+    its ``slung.*`` log records at INFO (e.g. the one-time compile of
+    :mod:`dynamics.native`), unless ``quiet``, and its warnings (always, as
+    ``slung: warning: ...``, never Python's two-line form)."""
+    logger = logging.getLogger("slung")
+    handler = None
+    if not quiet:
+        handler = _InfoHandler(logging.INFO)
+        logger.addHandler(handler)
+    old_level = logger.level
+    logger.setLevel(logging.INFO)
+    old_show = warnings.showwarning
+
+    def show(message: Any, category: Any, filename: Any, lineno: Any, file: Any = None,
+             line: Any = None) -> None:
+        text = one_line(message)
+        text = text[len(PROG) + 2:] if text.startswith(f"{PROG}: ") else text
+        print(f"{PROG}: warning: {text}", file=sys.stderr, flush=True)
+
+    warnings.showwarning = show
+    try:
+        yield
+    finally:
+        warnings.showwarning = old_show
+        logger.setLevel(old_level)
+        if handler is not None:
+            logger.removeHandler(handler)
 
 
 def _violation_text(worst: Any) -> str:
