@@ -179,6 +179,10 @@ def _clear_flat_cache() -> None:
     cache = getattr(nlp, "_SOLVERS", None)
     if isinstance(cache, dict):
         cache.clear()
+    # the compiled per-sample Functions: reloaded from the disk cache (as a new process
+    # does), and rebuilt under the SLUNG_NATIVE policy in force
+    from planner import sample_functions
+    sample_functions._compiled.cache_clear()
 
 
 def _run_once(method: str, mission, opts: BenchOptions) -> dict:

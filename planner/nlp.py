@@ -50,6 +50,7 @@ from .ipopt import ipopt_solver
 from .limits import n_parameters, row_names
 from .passage import passage_rows
 from .progress import ProgressCallback
+from .sample_functions import NLPSOL_OPTIONS
 from .sample_functions import point_function as _point_function
 from .sample_functions import point_hessian as _point_hessian
 from .sample_hessian import IZ_C, N_YD, NZ_LOAD, SampleHessian
@@ -289,10 +290,7 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
 
     opts = {"ipopt": dict(_IPOPT_BASE, print_level=print_level, max_iter=max_iter, tol=tol,
                           acceptable_tol=max(tol * 100, 1e-6), acceptable_iter=10),
-            "print_time": False, "error_on_fail": False,
-            # no parametric sensitivities: lam_p would differentiate the compiled per-sample
-            # Functions (planner.sample_functions), which carry no derivatives
-            "calc_lam_p": False, "no_nlp_grad": True,
+            "print_time": False, "error_on_fail": False, **NLPSOL_OPTIONS,
             # MX with sparse basis matrices: as fast to evaluate as the SX expansion and
             # 10x cheaper to build (measured)
             "expand": False}

@@ -20,10 +20,15 @@ from dynamics.native import native
 
 from .limits import n_parameters, nlp_rows
 
-__all__ = ["evaluation", "jet_vars", "point_function", "point_hessian", "point_hessian_sx",
-           "point_sx"]
+__all__ = ["NLPSOL_OPTIONS", "evaluation", "jet_vars", "point_function", "point_hessian",
+           "point_hessian_sx", "point_sx"]
 
 N_XD = N_XL_DERIVS
+
+#: ``nlpsol`` options of every NLP that calls the compiled Functions: CasADi's ``nlp_grad``
+#: (for the parametric sensitivities ``lam_p``) would differentiate them, and they carry no
+#: derivatives (the NLPs give ``jac_g`` and ``hess_lag`` themselves).
+NLPSOL_OPTIONS = {"calc_lam_p": False, "no_nlp_grad": True}
 
 
 def jet_vars(Ytau, c, Ptau, yaw: bool):

@@ -48,6 +48,7 @@ from .ipopt import ipopt_solver
 from .limits import n_parameters, row_names
 from .nlp import _IPOPT_BASE, N_XD, _layout, _point_function, _point_hessian
 from .progress import ProgressCallback
+from .sample_functions import NLPSOL_OPTIONS
 from .sample_hessian import SampleHessian, segment_bases
 from .spline import basis_matrix, clamped_uniform_knots, derivative_gram
 
@@ -266,7 +267,7 @@ def _build(st: SegStructure, print_level, max_iter, tol, callback) -> SegSolver:
         ipopt.update(mu_init=1e-5, bound_push=1e-9, bound_frac=1e-9, slack_bound_push=1e-9,
                      slack_bound_frac=1e-9, max_iter=min(max_iter, 200))
     opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False, "expand": False,
-            "jac_g": jac_g, "hess_lag": hess_cb}
+            "jac_g": jac_g, "hess_lag": hess_cb, **NLPSOL_OPTIONS}
     if callback is not None:
         opts["iteration_callback"] = callback
         opts["iteration_callback_ignore_errors"] = True

@@ -38,8 +38,9 @@ from .boundary import YAW_END_ORDERS
 from .constraints import dense_check
 from .ipopt import ipopt_solver
 from .limits import active_rows, row_parameters
-from .nlp import N_XD, _point_function, _sparse
+from .nlp import N_XD, _sparse
 from .options import YAW_MODES  # noqa: F401 - documented here
+from .sample_functions import point_sx
 from .spline import basis_matrix, derivative_gram
 from .trajectory import FlatTrajectory
 
@@ -119,7 +120,7 @@ def plan_yaw(result, options) -> tuple[FlatTrajectory | None, dict]:
     lo, hi, lp = row_parameters(lim, veh, options, rows)
     lp = lp if lp.size else np.zeros(1)
     p = params_vector(veh)
-    point, _ = _point_function(rows)
+    point, _ = point_sx(rows)        # symbolic: this NLP differentiates it
     mz = _mz_function()
     auth = _authority(mission, lim)
 
