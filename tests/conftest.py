@@ -42,3 +42,24 @@ def example_plan(tmp_path_factory):
         return dst
 
     return get
+
+
+@pytest.fixture
+def vm_sample_functions(monkeypatch):
+    """The flat NLPs built with the per-sample Functions in CasADi's VM (``SLUNG_NATIVE=off``):
+    for tests that differentiate the whole NLP (compiled Functions carry no derivatives).
+    The solver caches are emptied before and after, so no other test sees these solvers."""
+    from dynamics.native import NATIVE_ENV
+    from planner import nlp, sample_functions, segnlp
+
+    def clear():
+        sample_functions._compiled.cache_clear()
+        nlp._SOLVERS.clear()
+        segnlp._SOLVERS.clear()
+
+    clear()
+    monkeypatch.setenv(NATIVE_ENV, "off")
+    yield
+    monkeypatch.delenv(NATIVE_ENV)
+    clear()
+

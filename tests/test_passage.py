@@ -74,7 +74,8 @@ def test_window_edge_detection():
 
 
 @pytest.mark.parametrize("yaw", [False, True])
-def test_exact_hessian_with_passage_times_matches_automatic_differentiation(yaw):
+def test_exact_hessian_with_passage_times_matches_automatic_differentiation(
+        yaw, vm_sample_functions):
     """SampleHessian + the passage rows' curvature (tau-tau and tau-P blocks) equal casadi's
     AD Hessian of the whole Lagrangian at an arbitrary point and multipliers."""
     m = _zigzag(4)

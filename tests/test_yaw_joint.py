@@ -203,7 +203,7 @@ def test_joint_yaw_option_errors():
 
 
 @pytest.mark.parametrize("yaw", [False, True])
-def test_sample_hessian_matches_automatic_differentiation(yaw):
+def test_sample_hessian_matches_automatic_differentiation(yaw, vm_sample_functions):
     """The per-sample exact Lagrangian Hessian (:class:`planner.sample_hessian.SampleHessian`),
     with and without the yaw variables, equals casadi's AD Hessian of the whole NLP's
     Lagrangian (relative 1e-12) at an arbitrary point with arbitrary multipliers."""
