@@ -24,7 +24,7 @@ from functools import lru_cache
 import numpy as np
 
 __all__ = ["clamped_uniform_knots", "basis_matrix", "basis_stack", "derivative_gram",
-           "bspline_eval", "yaw_profile"]
+           "bspline_eval", "deboor_derivatives", "yaw_profile"]
 
 
 def clamped_uniform_knots(n_ctrl: int, degree: int) -> np.ndarray:
@@ -128,6 +128,84 @@ def bspline_eval(knots, degree, ctrl, tau, n_derivs: int = 7) -> np.ndarray:
     ctrl = np.asarray(ctrl, dtype=float)
     S = basis_stack(knots, degree, tau, n_derivs)          # (K, N, n)
     return np.einsum("knc,cd->ndk", S, ctrl)
+
+
+def deboor_derivatives(knots: np.ndarray, degree: int, ctrl, tau, n_derivs: int) -> np.ndarray:
+    r"""Curve derivatives by local de Boor: ``out[k, j] = d^k/dtau^k sum_i c_i B_i(tau_j)``.
+
+    Only the ``degree + 1`` basis functions that are non-zero on the span of each sample
+    enter, so the cost is :math:`O(N d^2)` whatever the number of control points (the dense
+    :func:`bspline_eval` costs :math:`O(N n d^2)`). Sample ``j`` lies in span ``l``,
+    :math:`t_l \le \tau_j < t_{l+1}` (the last non-empty span also holds :math:`\tau = 1`);
+    ``d - k`` Cox-de Boor steps give the degree-``(d - k)`` basis values on the span, and
+    ``k`` steps of the derivative recursion
+    :math:`B'_{i,p} = p\,[B_{i,p-1}/(t_{i+p}-t_i) - B_{i+1,p-1}/(t_{i+p+1}-t_{i+1})]` turn them
+    into :math:`B^{(k)}_{i,d}(\tau_j)`, :math:`i = l-d..l`. The floating-point operations and
+    their order are those of scipy's ``BSpline(knots, ctrl, d)(tau, nu=k)`` (``_deBoor_D``,
+    then the sum over the span's coefficients in increasing index), so the results are the
+    same bit for bit (``tests/test_spline.py``) without importing scipy (~0.2 s, the
+    largest import of ``slung plan``). Every step is vectorised over the samples, the
+    basis functions of the span and the derivative orders.
+
+    Parameters
+    ----------
+    knots : ndarray, shape (n_ctrl + degree + 1,)
+        Clamped, non-decreasing knot vector on [0, 1].
+    degree : int
+        Polynomial degree ``d >= 1``.
+    ctrl : array_like, shape (n_ctrl,) or (n_ctrl, m)
+        Control points (any unit u).
+    tau : array_like, shape (N,)
+        Normalised times; clipped to [0, 1].
+    n_derivs : int
+        Derivatives ``0 .. n_derivs - 1`` are returned (those above ``degree`` are 0).
+
+    Returns
+    -------
+    ndarray, shape (n_derivs, N) + ctrl.shape[1:]
+        ``out[k]`` in u per unit of tau^k.
+    """
+    t = np.asarray(knots, dtype=float)
+    c = np.asarray(ctrl, dtype=float)
+    x = np.clip(np.atleast_1d(np.asarray(tau, dtype=float)), 0.0, 1.0)
+    out = np.zeros((int(n_derivs), x.size) + c.shape[1:])
+    for i in range(0, x.size, DEBOOR_CHUNK):
+        sl = slice(i, i + DEBOOR_CHUNK)
+        _deboor_chunk(t, int(degree), c, x[sl], out[:, sl])
+    return out
+
+
+#: Samples per block of :func:`deboor_derivatives` (its ~(d+1)^2 work arrays stay in cache;
+#: measured: 2048 samples 1 ms, one 20000-sample block 3x slower per sample than blocks).
+DEBOOR_CHUNK = 2048
+
+
+def _deboor_chunk(t: np.ndarray, d: int, c: np.ndarray, x: np.ndarray, out: np.ndarray) -> None:
+    """:func:`deboor_derivatives` on one block of clipped samples ``x``, into ``out``."""
+    n = t.size - d - 1
+    n_derivs = out.shape[0]
+    ell = np.clip(np.searchsorted(t, x, side="right") - 1, d, n - 1)
+    tk = t[np.arange(1 - d, d + 1)[:, None] + ell]       # tk[d - 1 + i] = t_{l+i}, (2d, N)
+    K = min(n_derivs, d + 1)
+    S = np.ones((1, x.size))            # degree-j basis values on the span after step j
+    D = None                            # derivative chains k = 1 .. d-j+1 (the started ones)
+    for j in range(1, d + 1):
+        xb, xa = tk[d:d + j], tk[d - j:d]               # t_{l+i}, t_{l+i-j}, i = 1..j
+        den = xb - xa                                    # > 0: t_l < t_{l+1} on the span
+        if 1 <= d - j + 1 < K:                           # chain k = d-j+1 leaves Cox-de Boor
+            D = S[None] if D is None else np.concatenate([S[None], D])
+        if D is not None:                                # derivative step (degree j)
+            W = j * D / den
+            D = np.concatenate([0.0 - W[:, :1], W[:, :-1] - W[:, 1:], W[:, -1:]], axis=1)
+        W = S / den                                      # Cox-de Boor step
+        left, right = W * (xb - x), W * (x - xa)
+        S = np.concatenate([0.0 + left[:1], right[:-1] + left[1:], right[-1:]])
+    H = S[None] if D is None else np.concatenate([S[None], D])   # (K, d+1, N): B^(k)_{l-d+a}
+    C = c[np.arange(-d, 1)[:, None] + ell]               # (d+1, N, ...): c_{l-d+a}
+    acc = out[:K]                                        # zeros: the sum starts at 0.0
+    trail = (Ellipsis,) + (None,) * (c.ndim - 1)
+    for a in range(d + 1):                               # increasing index, as scipy
+        acc += C[a] * H[:, a][trail]
 
 
 def derivative_gram(knots: np.ndarray, degree: int, order: int) -> np.ndarray:

@@ -17,7 +17,13 @@ import numpy as np
 
 from dynamics.errors import TrajectoryFileError
 
-from .spline import basis_matrix, clamped_uniform_knots, derivative_gram, yaw_profile
+from .spline import (
+    basis_matrix,
+    clamped_uniform_knots,
+    deboor_derivatives,
+    derivative_gram,
+    yaw_profile,
+)
 
 __all__ = ["FlatTrajectory"]
 
@@ -117,33 +123,21 @@ class FlatTrajectory:
         t = np.atleast_1d(np.asarray(t, dtype=float))
         T = self.duration
         tau = np.clip(t / T, 0.0, 1.0)
+        D = deboor_derivatives(self.knots, self.degree, self.control_points, tau, 7)
         X = np.empty((tau.size, 3, 7))
-        spl = self._splines()
         for k in range(7):                                            # tau-derivatives
-            X[:, :, k] = spl[0](tau, nu=k) * T ** -k
+            X[:, :, k] = D[k] * T ** -k
         if self.yaw_control_points is None:
             Y = yaw_profile(self.yaw_breaks, self.yaw_values, tau)
         else:
-            Y = np.column_stack([spl[1](tau, nu=k) for k in range(3)])
+            Y = np.ascontiguousarray(
+                deboor_derivatives(self.knots, self.degree, self.yaw_control_points, tau, 3).T)
         Y = Y * (T ** -np.arange(3.0))[None, :]
         return X, Y
 
-    def _splines(self):
-        """scipy ``BSpline``s of x_L (and the yaw spline) in tau, built once (compiled de Boor:
-        the local evaluation costs O(d^2) per sample instead of a dense basis matrix)."""
-        cached = self.__dict__.get("_spl")
-        if cached is None:
-            from scipy.interpolate import BSpline
-
-            yaw = (None if self.yaw_control_points is None else
-                   BSpline(self.knots, self.yaw_control_points, self.degree))
-            cached = (BSpline(self.knots, self.control_points, self.degree), yaw)
-            object.__setattr__(self, "_spl", cached)
-        return cached
-
     def flat_derivatives_fast(self, t) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`flat_derivatives` (kept for the dense check's callers: the one evaluation is
-        already de Boor's algorithm through ``scipy.interpolate.BSpline``)."""
+        already local de Boor, :func:`planner.spline.deboor_derivatives`)."""
         return self.flat_derivatives(t)
 
     def sample(self, t, params) -> dict:
