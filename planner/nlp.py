@@ -41,7 +41,6 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-import scipy.sparse
 
 from dynamics.flatness import N_PARAMS, N_XL_DERIVS
 
@@ -155,13 +154,15 @@ class _Solver:
 def _sparse(A: np.ndarray) -> ca.DM:
     """DM with structural zeros where ``A`` is exactly 0 (B-spline bases have local support).
 
-    Through scipy's CSC (a dense ``DM(ndarray)`` conversion costs seconds at 32 waypoints).
+    Built from the compressed columns directly (a dense ``DM(ndarray)`` conversion costs
+    seconds at 32 waypoints; numpy's ``nonzero`` instead of scipy's CSC keeps scipy out of
+    ``slung plan``'s imports: ~0.15 s).
     """
-    csc = scipy.sparse.csc_matrix(np.asarray(A, dtype=float))
-    csc.eliminate_zeros()
-    csc.sort_indices()
-    return ca.DM(ca.Sparsity(csc.shape[0], csc.shape[1], csc.indptr.tolist(),
-                             csc.indices.tolist()), csc.data.tolist())
+    A = np.asarray(A, dtype=float)
+    cols, rows = np.nonzero(A.T)                 # column-major: by column, rows ascending
+    colind = np.concatenate([[0], np.cumsum(np.bincount(cols, minlength=A.shape[1]))])
+    return ca.DM(ca.Sparsity(A.shape[0], A.shape[1], colind.tolist(), rows.tolist()),
+                 A[rows, cols].tolist())
 
 
 def _layout(sizes: list[tuple[str, int]]) -> dict:

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
-import scipy.sparse
 
 from dynamics.flatness import N_PARAMS, N_XL_DERIVS
 
@@ -45,6 +44,8 @@ def segment_bases(blocks):
     ``blocks``: per-segment basis stacks ``(7, N_i, n_i)``. Returns ``(Bs, seg_of)`` with
     ``Bs`` a CSR matrix ``(7 sum N_i, sum n_i)`` and ``seg_of`` the segment of every sample.
     """
+    import scipy.sparse  # here, not at the top: keeps scipy out of L-BFGS plans (~0.15 s)
+
     mats = [scipy.sparse.csr_matrix(np.transpose(B, (1, 0, 2)).reshape(-1, B.shape[2]))
             for B in blocks]
     Bs = scipy.sparse.block_diag(mats, format="csr")

@@ -37,7 +37,7 @@ from .prechecks import _min_duration_bound, _prechecks
 from .refine import INFEASIBLE, SUCCESS, _solve_allocation, margins_ok
 from .result import PlanResult
 from .sample_functions import evaluation
-from .spline import basis_matrix, derivative_gram
+from .spline import basis_matrix, derivative_gram, distinct_sorted
 from .trajectory import FlatTrajectory
 from .yaw_joint import joint_yaw
 
@@ -254,7 +254,7 @@ def _guess_duration(prob: _Problem, gram, T_lo: float):
     # checked at the NLP's own collocation samples too: a guess that meets the limits only
     # between them starts the NLP infeasible (measured at 32 zig-zag waypoints: 201 points
     # are ~6 per segment and missed a body-rate violation of 84 % at the samples)
-    tau_check = np.union1d(tau, prob.structure.tau_colloc)
+    tau_check = distinct_sorted(np.concatenate([tau, prob.structure.tau_colloc]))
     tau_wp = _allocation(prob.pos, [None] * len(prob.pos), None)
     P = prob.min_snap(tau_wp, 1.0, gram)
     acc_tau = np.abs(np.einsum("nc,cd->nd", basis_matrix(prob.knots, prob.structure.degree,

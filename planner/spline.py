@@ -24,7 +24,17 @@ from functools import lru_cache
 import numpy as np
 
 __all__ = ["clamped_uniform_knots", "basis_matrix", "basis_stack", "derivative_gram",
-           "bspline_eval", "deboor_derivatives", "yaw_profile"]
+           "bspline_eval", "deboor_derivatives", "distinct_sorted", "yaw_profile"]
+
+
+def distinct_sorted(a) -> np.ndarray:
+    """The distinct values of ``a`` in increasing order (``np.unique`` for finite floats).
+
+    ``np.unique`` imports ``numpy.ma`` on its first call (7 ms of CPU, measured, in a
+    ``slung plan`` that needs nothing else from it).
+    """
+    a = np.sort(np.asarray(a, dtype=float).ravel())
+    return a[np.concatenate([[True], a[1:] != a[:-1]])] if a.size else a
 
 
 def clamped_uniform_knots(n_ctrl: int, degree: int) -> np.ndarray:
@@ -176,7 +186,7 @@ def deboor_derivatives(knots: np.ndarray, degree: int, ctrl, tau, n_derivs: int)
 
 
 #: Samples per block of :func:`deboor_derivatives` (its ~(d+1)^2 work arrays stay in cache;
-#: measured: 2048 samples 1 ms, one 20000-sample block 3x slower per sample than blocks).
+#: measured: 20000 samples in one block took 2x as long as in blocks of 2048).
 DEBOOR_CHUNK = 2048
 
 
@@ -187,17 +197,20 @@ def _deboor_chunk(t: np.ndarray, d: int, c: np.ndarray, x: np.ndarray, out: np.n
     ell = np.clip(np.searchsorted(t, x, side="right") - 1, d, n - 1)
     tk = t[np.arange(1 - d, d + 1)[:, None] + ell]       # tk[d - 1 + i] = t_{l+i}, (2d, N)
     K = min(n_derivs, d + 1)
+    # every den below is > 0 when the samples' spans are non-empty (t_l < t_{l+1}); a knot
+    # vector with an empty end span takes scipy's 0/0 = 0 (its xb == xa branch)
+    div = np.divide if np.all(tk[d] > tk[d - 1]) else _safe_div
     S = np.ones((1, x.size))            # degree-j basis values on the span after step j
     D = None                            # derivative chains k = 1 .. d-j+1 (the started ones)
     for j in range(1, d + 1):
         xb, xa = tk[d:d + j], tk[d - j:d]               # t_{l+i}, t_{l+i-j}, i = 1..j
-        den = xb - xa                                    # > 0: t_l < t_{l+1} on the span
+        den = xb - xa
         if 1 <= d - j + 1 < K:                           # chain k = d-j+1 leaves Cox-de Boor
             D = S[None] if D is None else np.concatenate([S[None], D])
         if D is not None:                                # derivative step (degree j)
-            W = j * D / den
+            W = div(j * D, den)
             D = np.concatenate([0.0 - W[:, :1], W[:, :-1] - W[:, 1:], W[:, -1:]], axis=1)
-        W = S / den                                      # Cox-de Boor step
+        W = div(S, den)                                  # Cox-de Boor step
         left, right = W * (xb - x), W * (x - xa)
         S = np.concatenate([0.0 + left[:1], right[:-1] + left[1:], right[-1:]])
     H = S[None] if D is None else np.concatenate([S[None], D])   # (K, d+1, N): B^(k)_{l-d+a}
@@ -221,13 +234,15 @@ def derivative_gram(knots: np.ndarray, degree: int, order: int) -> np.ndarray:
         return np.zeros((n, n))
     m = degree - order + 1
     xg, wg = np.polynomial.legendre.leggauss(m)
-    brk = np.unique(knots)
+    brk = distinct_sorted(knots)
+    a, b = brk[:-1, None], brk[1:, None]                 # the knot spans
+    x = 0.5 * (b - a) * xg + 0.5 * (a + b)               # (spans, m) nodes
+    w = 0.5 * (b - a) * wg
+    B_all = basis_matrix(knots, degree, x.ravel(), order)  # one call: rows are independent
     G = np.zeros((n, n))
-    for a, b in zip(brk[:-1], brk[1:], strict=True):
-        x = 0.5 * (b - a) * xg + 0.5 * (a + b)
-        w = 0.5 * (b - a) * wg
-        B = basis_matrix(knots, degree, x, order)
-        G += (B * w[:, None]).T @ B
+    for s in range(brk.size - 1):
+        B = B_all[s * m:(s + 1) * m]
+        G += (B * w[s][:, None]).T @ B
     return 0.5 * (G + G.T)
 
 
