@@ -9,10 +9,13 @@ import pytest
 
 from dynamics.errors import TrajectoryFileError
 from planner.spline import (
+    DEBOOR_CHUNK,
     basis_matrix,
     bspline_eval,
     clamped_uniform_knots,
+    deboor_derivatives,
     derivative_gram,
+    distinct_sorted,
     yaw_profile,
 )
 from planner.trajectory import FlatTrajectory
@@ -163,3 +166,93 @@ def test_from_dict_rejects_malformed(bad):
     d.update(bad)
     with pytest.raises(TrajectoryFileError):
         FlatTrajectory.from_dict(d)
+
+
+# ------------------------------------------------------------------ local de Boor -------
+
+def _same_bits(a, b):
+    """Equal floats including the sign of zeros."""
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and np.array_equal(a, b) and np.array_equal(np.signbit(a),
+                                                                          np.signbit(b))
+
+
+@pytest.mark.parametrize("n_ctrl,degree", [(8, 7), (20, 7), (13, 8), (40, 9), (6, 3)])
+def test_deboor_derivatives_are_scipys_bits(n_ctrl, degree):
+    """The numpy de Boor reproduces scipy's BSpline(t, c, d)(tau, nu=k) bit for bit (it
+    replaced it in FlatTrajectory, whose CSVs must not change), for (n, 3) and (n,) control
+    points, at random times, at every knot and at the (clipped) ends; derivatives above
+    the degree are 0."""
+    from scipy.interpolate import BSpline
+
+    rng = np.random.default_rng(n_ctrl)
+    knots = clamped_uniform_knots(n_ctrl, degree)
+    P = rng.normal(size=(n_ctrl, 3))
+    tau = np.concatenate([rng.uniform(0, 1, 500), knots, [-0.2, 0.0, 1.0, 1.3]])
+    n_d = degree + 3
+    D = deboor_derivatives(knots, degree, P, tau, n_d)
+    D1 = deboor_derivatives(knots, degree, P[:, 1], tau, n_d)
+    assert D.shape == (n_d, tau.size, 3) and D1.shape == (n_d, tau.size)
+    tc = np.clip(tau, 0.0, 1.0)
+    for k in range(degree + 1):
+        assert _same_bits(D[k], BSpline(knots, P, degree)(tc, nu=k)), k
+        assert _same_bits(D1[k], BSpline(knots, P[:, 1], degree)(tc, nu=k)), k
+    assert not D[degree + 1:].any()
+
+
+def test_deboor_derivatives_empty_end_span_and_repeated_knots():
+    """Knot vectors with an empty last span (t_{n-1} = t_n = 1) or a repeated interior knot
+    take scipy's 0/0 = 0 convention: finite, the same bits."""
+    from scipy.interpolate import BSpline
+
+    for knots in (np.r_[np.zeros(8), 0.5, np.ones(9)],
+                  np.r_[np.zeros(8), 0.3, 0.3, 0.3, 0.6, np.ones(8)]):
+        P = np.random.default_rng(1).normal(size=(knots.size - 8, 3))
+        tau = np.r_[np.linspace(0, 1, 101), 0.3, 0.6]
+        D = deboor_derivatives(knots, 7, P, tau, 7)
+        assert np.isfinite(D).all()
+        for k in range(7):
+            assert _same_bits(D[k], BSpline(knots, P, 7)(tau, nu=k))
+
+
+def test_deboor_derivatives_blocks_and_dense_basis(curve):
+    """More samples than one block: the same bits as block-sized calls, and the dense basis
+    (an independent evaluation, planner.spline.bspline_eval) to rounding."""
+    knots, P = curve
+    tau = np.random.default_rng(2).uniform(0, 1, 2 * DEBOOR_CHUNK + 17)
+    D = deboor_derivatives(knots, DEG, P, tau, 7)
+    parts = [deboor_derivatives(knots, DEG, P, tau[i:i + 1000], 7)
+             for i in range(0, tau.size, 1000)]
+    assert _same_bits(D, np.concatenate(parts, axis=1))
+    dense = bspline_eval(knots, DEG, P, tau, n_derivs=7)              # (N, 3, 7)
+    for k in range(7):
+        scale = np.abs(dense[:, :, k]).max()
+        np.testing.assert_allclose(D[k], dense[:, :, k], rtol=0, atol=1e-12 * scale)
+
+
+def test_flat_trajectory_samples_are_the_scipy_splines():
+    """FlatTrajectory.flat_derivatives (load and spline yaw) keeps the bits of the scipy
+    evaluation it replaced: T^-k BSpline(tau, nu=k)."""
+    from scipy.interpolate import BSpline
+
+    rng = np.random.default_rng(3)
+    knots = clamped_uniform_knots(N_CTRL, DEG)
+    P, cy = rng.normal(size=(N_CTRL, 3)), rng.normal(size=N_CTRL)
+    tr = FlatTrajectory(duration=2.7, degree=DEG, knots=knots, control_points=P,
+                        yaw_breaks=np.array([0.0, 1.0]), yaw_values=np.array([0.0, 0.0]),
+                        yaw_control_points=cy)
+    t = np.linspace(-0.1, 2.8, 301)
+    X, Y = tr.flat_derivatives(t)
+    tau = np.clip(t / 2.7, 0.0, 1.0)
+    for k in range(7):
+        assert _same_bits(X[:, :, k], BSpline(knots, P, DEG)(tau, nu=k) * 2.7 ** -k)
+    for k in range(3):
+        assert _same_bits(Y[:, k], BSpline(knots, cy, DEG)(tau, nu=k) * 2.7 ** -float(k))
+    assert Y.flags.c_contiguous
+
+
+def test_distinct_sorted_is_np_unique():
+    rng = np.random.default_rng(4)
+    for a in (rng.integers(0, 5, 50).astype(float), np.array([]), np.array([0.0, -0.0, 1.0]),
+              np.r_[np.linspace(0, 1, 201), np.linspace(0, 1, 88)]):
+        assert _same_bits(distinct_sorted(a), np.unique(a))
