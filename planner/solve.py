@@ -133,6 +133,7 @@ class _Problem:
             smoothness_order=int(mission.objective.smoothness_order), hessian=h, yaw=yaw,
             passage=tuple(passage))
         self.knots = self.structure.knots
+        self._end_rows = None            # basis rows of the end conditions (equality_rows)
         self.yaw = _yaw_values(mission)
         self.fmap = FlatnessMap(mission.vehicle)
 
@@ -155,11 +156,14 @@ class _Problem:
         """Rows of the boundary conditions (planner.boundary), the interior waypoints and
         the ``extra`` via points ``(tau, x_L)``, normalised: ``A P = b`` in normalised time."""
         d, kn = self.structure.degree, self.knots
+        if self._end_rows is None:       # the same for every T (the guess tries up to 60)
+            self._end_rows = [[basis_matrix(kn, d, [tau], k)[0] for k in END_ORDERS]
+                              for tau in (0.0, 1.0)]
         rows, rhs = [], []
-        for i, tau in ((0, 0.0), (len(self.pos) - 1, 1.0)):
+        for i, end_rows in ((0, self._end_rows[0]), (len(self.pos) - 1, self._end_rows[1])):
             vals = end_values(self.pos[i], self.vel[i], T)
-            for j, k in enumerate(END_ORDERS):
-                rows.append(basis_matrix(kn, d, [tau], k)[0])
+            for j, row in enumerate(end_rows):
+                rows.append(row)
                 rhs.append(vals[j])
         for i in range(1, len(self.pos) - 1):
             rows.append(basis_matrix(kn, d, [tau_wp[i]], 0)[0])
