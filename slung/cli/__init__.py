@@ -25,7 +25,16 @@ import sys
 import traceback
 from typing import Any, Sequence
 
-from dynamics.errors import (
+#: Set to 1 (unless the user set it) before numpy loads: numpy's OpenBLAS starts its thread
+#: pool at import, which cost ~40 ms of CPU and ~80 ms of wall time of every command on the
+#: 2-core machine (measured: ``import slung.cli`` 130-155 -> 82-100 ms CPU); the command
+#: line's linear algebra is small, one thread is also what :mod:`planner.ipopt` pins for
+#: CasADi's OpenBLAS under Ipopt (the same variable, ``planner.ipopt.BLAS_THREADS_ENV``),
+#: and numpy's sums then do not depend on the core count either.
+BLAS_THREADS_ENV = "OPENBLAS_NUM_THREADS"
+os.environ.setdefault(BLAS_THREADS_ENV, "1")
+
+from dynamics.errors import (  # noqa: E402 - after the thread count
     InfeasibleError,
     InvalidInputError,
     SimulationError,
@@ -33,7 +42,7 @@ from dynamics.errors import (
     SolverError,
 )
 
-from .common import (  # noqa: F401 - the CLI's public helpers, re-exported
+from .common import (  # noqa: E402, F401 - the CLI's public helpers, re-exported
     EXIT_CODES,
     EXIT_INFEASIBLE,
     EXIT_INTERNAL,
