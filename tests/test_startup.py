@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -33,18 +34,77 @@ def test_sparse_dm_keeps_the_structural_zeros():
         assert np.array_equal(np.array(dm), M)
 
 
+def _no_heavy_imports(code: str) -> None:
+    """Run ``code`` in a fresh interpreter, then assert that it imported none of HEAVY."""
+    code += ("\nimport sys\n"
+             f"heavy = sorted({{m.split('.')[0] for m in sys.modules}} & set({HEAVY!r}))\n"
+             "assert not heavy, heavy\n")
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+
+
 def test_default_plan_imports_no_scipy(tmp_path):
     """``slung plan --example rest_to_rest`` (L-BFGS, the default) runs without importing
     scipy or any other heavy optional package."""
     out = tmp_path / "rr.csv"
-    code = ("import sys; from slung import cli; "
-            f"rc = cli.main(['plan', '--example', 'rest_to_rest', '-o', {str(out)!r}, '-q']); "
-            f"heavy = sorted({{m.split('.')[0] for m in sys.modules}} & set({HEAVY!r})); "
-            "assert rc == 0, rc; assert not heavy, heavy")
-    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
-                       timeout=300)
-    assert r.returncode == 0, r.stderr
+    _no_heavy_imports("from slung import cli\n"
+                      f"rc = cli.main(['plan', '--example', 'rest_to_rest', '-o', {str(out)!r}, "
+                      "'-q'])\nassert rc == 0, rc")
     assert out.exists()
+
+
+def test_exact_hessian_imports_no_scipy():
+    """The exact-Hessian NLP of a multi-waypoint min_time plan (waypoints_3d's first
+    strategy): built and its per-sample Hessian callback evaluated (planner.sample_hessian,
+    RowSparse jets) without scipy (the whole plan takes ~30 s)."""
+    _no_heavy_imports(
+        "import numpy as np\n"
+        "from planner import solve\n"
+        "from planner.constraints import resolve_limits\n"
+        "from planner.nlp import get_solver\n"
+        "from planner.options import PlanOptions\n"
+        "from slung.io.examples import load_example\n"
+        "m = load_example('waypoints_3d')\n"
+        "o = PlanOptions().resolved(m)\n"
+        "prob = solve._Problem(m, o, resolve_limits(m, o), o.samples_per_span, 'exact')\n"
+        "assert prob.structure.hessian == 'exact'\n"
+        "sv, _ = get_solver(prob.structure, 0, 3, 1e-6)\n"
+        "cb = sv.hess_cb\n"
+        "H = cb(np.full(cb.size1_in(0), 0.1), np.ones(cb.size1_in(1)), 1.0,\n"
+        "       np.ones(cb.size1_in(3)))\n"
+        "assert H.nnz() > 0\n")
+
+
+def _same_bits(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and np.array_equal(a, b) and np.array_equal(np.signbit(a),
+                                                                          np.signbit(b))
+
+
+def test_row_sparse_products_are_scipys_bits():
+    """planner.sample_hessian.RowSparse @ X = segment_bases' scipy CSR @ X bit for bit (the
+    jets of every Hessian evaluation), for one and several segments, 1-D and 2-D X, with
+    +-0 entries in X (the sign of a zero sum is kept too)."""
+    from planner.sample_hessian import RowSparse, segment_bases
+    from planner.spline import basis_stack, clamped_uniform_knots
+
+    rng = np.random.default_rng(5)
+    for sizes in ([(16, 91)], [(16, 91), (12, 60), (20, 121)]):
+        blocks = [basis_stack(clamped_uniform_knots(n, 7), 7, np.linspace(0, 1, N), 7)
+                  for n, N in sizes]
+        Bs, _ = segment_bases(blocks)
+        R, Ry = RowSparse(blocks), RowSparse([B[:3] for B in blocks])
+        Bys, _ = segment_bases([B[:3] for B in blocks])
+        n = Bs.shape[1]
+        assert R.shape == Bs.shape
+        for trial in range(12):
+            x = rng.normal(size=3 * n)
+            x[rng.uniform(size=x.size) < 0.4] = (0.0, -0.0, 1.0)[trial % 3]
+            P = x.reshape(n, 3, order="F")
+            assert _same_bits(R @ P, Bs @ P)
+            assert _same_bits(R @ x[:n], Bs @ x[:n])
+            assert _same_bits(Ry @ x[:n], Bys @ x[:n])
 
 
 def _env_without_threads():
@@ -87,8 +147,6 @@ def test_library_plan_bytes_do_not_depend_on_blas_threads(tmp_path):
     import os
 
     if (os.cpu_count() or 1) < 2:
-        import pytest
-
         pytest.skip("needs >= 2 cores for a multi-threaded BLAS")
     outs = []
     for name, threads in (("many", None), ("one", "1")):
