@@ -33,6 +33,8 @@ class ProgressCallback(StopRequest, ca.Callback):   # StopRequest: Ctrl-C (issue
         #: stop the running solve when the largest bound violation of g exceeds this (None:
         #: never; a warm-started solve that wanders off)
         self.max_violation = None
+        names = ca.nlpsol_out()
+        self._i_g, self._i_f = names.index("g"), names.index("f")
         self.construct(name, {})
 
     def get_n_in(self):
@@ -50,25 +52,44 @@ class ProgressCallback(StopRequest, ca.Callback):   # StopRequest: Ctrl-C (issue
     def get_sparsity_in(self, i):
         return ca.Sparsity.dense(*self._sizes.get(ca.nlpsol_out(i), (0, 1)))
 
+    def has_eval_buffer(self):
+        return True
+
+    def eval_buffer(self, arg, res):
+        """:meth:`eval` on CasADi's buffers (zero-copy): ``ca.Callback.eval`` first converts
+        all six nlpsol outputs (x, g, multipliers) to DM, ~0.3 ms per iteration (measured:
+        10 ms of rest_to_rest's 34 iterations)."""
+        g, f = arg[self._i_g], arg[self._i_f]
+        stop = self._decide(
+            lambda: np.frombuffer(g, dtype=float) if self._sizes["g"][0] else np.zeros(0),
+            lambda: float(np.frombuffer(f, dtype=float)[0]))
+        np.frombuffer(res[0], dtype=float)[0] = stop
+        return 0
+
     def eval(self, arg):
+        names = ca.nlpsol_out()
+        return [self._decide(lambda: arg[names.index("g")].full().ravel(),
+                             lambda: float(arg[names.index("f")]))]
+
+    def _decide(self, g_values, f_value) -> int:
+        """1 to stop Ipopt (Ctrl-C, iteration budget, violation cap), else 0; calls
+        ``target(iteration, objective, inf_pr)``."""
         if StopRequest.stop_now():       # Ctrl-C (issue 14): Ipopt stops, User_Requested_Stop
-            return [1]
+            return 1
         self.calls += 1
         if self.budget is not None and self.calls > self.budget:
             self.budget_hit = True       # an iteration budget (deterministic, unlike CPU time)
-            return [1]
+            return 1
+        inf_pr = 0.0
         if self.target is not None or self.max_violation is not None:
-            names = ca.nlpsol_out()
-            gval = arg[names.index("g")].full().ravel()
-            inf_pr = 0.0
+            gval = g_values()
             if self.lbg is not None and gval.size:
                 inf_pr = float(max(0.0, np.max(self.lbg - gval), np.max(gval - self.ubg)))
             if self.max_violation is not None and inf_pr > self.max_violation:
                 self.budget_hit = True
-                return [1]
+                return 1
         if self.target is not None:
-            fval = float(arg[names.index("f")])
             it = self.iteration
             self.iteration += 1
-            self.target(it, fval, inf_pr)
-        return [0]
+            self.target(it, f_value(), inf_pr)
+        return 0
