@@ -42,7 +42,7 @@ def _check(cond: bool, msg: str) -> None:
 SPLINE_DEFAULTS = {"ctrl_per_segment": 6, "samples_per_span": 8, "smoothness_weight": 1e-2}
 #: Their values for a one-segment ``min_time`` move without obstacles (measured, see
 #: :meth:`PlanOptions.resolved`).
-ONE_SEGMENT_DEFAULTS = {"ctrl_per_segment": 8, "smoothness_weight": 1e-4}
+ONE_SEGMENT_DEFAULTS = {"ctrl_per_segment": 8, "smoothness_weight": 1e-3}
 #: Samples per span of a one-segment ``min_time`` move with rotor limits.
 ONE_SEGMENT_ROTOR_SAMPLES = 16
 
@@ -97,7 +97,7 @@ class PlanOptions:
         Ipopt ``print_level`` (0..12), default 0.
     smoothness_weight : float or None
         Weight of the normalised smoothness regulariser in ``min_time`` (relative to the
-        normalised duration). ``None`` (default): 1e-2, or 1e-4 on a one-segment
+        normalised duration). ``None`` (default): 1e-2, or 1e-3 on a one-segment
         ``min_time`` mission (:meth:`resolved`; measured: 1e-3 gives 0.4-3.3 % shorter
         durations on 4 and 8 waypoints but about twice the exact-Hessian iterations).
     default_max_tilt_deg : float or None
@@ -250,7 +250,7 @@ class PlanOptions:
         The one rule of the automatic defaults (:data:`SPLINE_DEFAULTS`,
         :data:`ONE_SEGMENT_DEFAULTS`): a ``min_time`` mission with two waypoints, no
         passage time and no obstacle (a one-segment move, e.g. rest-to-rest) gets 8 control
-        points, the smoothness weight 1e-4 and, with rotor limits, 16 samples per span;
+        points, the smoothness weight 1e-3 and, with rotor limits, 16 samples per span;
         every other mission 6, 1e-2 and 8. Values the user set are kept. Idempotent.
 
         Measured (``docs/mintime.md``, "One-segment moves"; 3 m, 1 m, 5 m and a 3-D
@@ -263,14 +263,6 @@ class PlanOptions:
         2.0 s. More control points (10-30) are shorter still but L-BFGS then needs
         75-500 iterations or fails; an obstacle makes the move non-convex (the obstacle
         example with rotor limits ended 1.1 % longer), so it keeps the general defaults.
-
-        The weight was 1e-3 until the rotor-gap measurements (``docs/mintime.md``, "Rotor
-        rows: where the gap is"): the min-time optimum is bang-bang-like in the rotor thrusts
-        (functions of x_L^(6)), and the regulariser's pull towards a smooth x_L costs
-        duration. 1e-3 -> 1e-4 at 8 control points: with rotor limits 3 m 1.8688 -> 1.8434 s,
-        1 m 1.4536 -> 1.4450, 5 m 2.1002 -> 2.0905, diagonal 1.8522 -> 1.8519 (CPU of the
-        four 11.8 -> 12.2 s); without 1.7377 -> 1.7268, 1.3144 -> 1.3106, 1.9703 -> 1.9644,
-        1.6808 -> 1.6739 (3.8 -> 4.0 s).
         """
         auto = {f: v for f, v in SPLINE_DEFAULTS.items() if getattr(self, f) is None}
         if not auto:

@@ -81,16 +81,3 @@ def test_the_one_segment_benchmark_runs_a_move():
     assert r["spline"] == (ONE_SEGMENT_DEFAULTS["ctrl_per_segment"],
                            SPLINE_DEFAULTS["samples_per_span"],
                            ONE_SEGMENT_DEFAULTS["smoothness_weight"])
-
-
-def test_rotor_limited_move_gains_from_the_small_smoothness_weight():
-    """With rotor limits the optimum is bang-bang-like in the rotor thrusts (functions of
-    x_L^(6)), so the weight 1e-4 beats 1e-3 (measured 1.8688 -> 1.8434 s, ~1.5 s per plan)
-    and the plan still passes the dense check of every limit."""
-    m = _variant()
-    old = plan(m, PlanOptions(smoothness_weight=1e-3))
-    auto = plan(m)
-    assert auto.options.smoothness_weight == ONE_SEGMENT_DEFAULTS["smoothness_weight"] < 1e-3
-    assert auto.options.samples_per_span == ONE_SEGMENT_ROTOR_SAMPLES
-    assert auto.duration < old.duration * 0.99
-    assert min(auto.stats["dense_check_margins"].values()) >= -auto.options.check_tol
