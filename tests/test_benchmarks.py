@@ -269,3 +269,19 @@ def test_merge_unites_runs(tmp_path):
     assert fit["collocation"]["slope"] == pytest.approx(2.0)
     md = (tmp_path / "m" / "converged.md").read_text(encoding="utf-8")
     assert "| 4 | 1.0000 | 2.00 | cpu cap | 100.00 | 1.9000 | 20.0 |" in md
+
+
+def test_sqp_alternatives_same_nlp():
+    # benchmarks.sqp_alternatives (branch h-sqp): the captured NLP re-solved by Ipopt gives
+    # the plan's duration, and sqpmethod + DAQP (measured: 81 iterations) the same optimum
+    from benchmarks.converged import mission_variant
+    from benchmarks.sqp_alternatives import capture, run
+    from slung.io.examples import load_example
+
+    r, rec = capture(mission_variant(load_example("rest_to_rest"), False))
+    assert (rec["solver"].n_x, rec["solver"].n_g) == (67, 520)
+    ip = run(rec, "ipopt/lbfgs")
+    assert ip["status"] == "Solve_Succeeded" and ip["rel_diff"] == 0.0
+    assert abs(ip["duration_s"] - r.duration) < 1e-6 and ip["dense_check"]
+    sq = run(rec, "sqp/bfgs/daqp/default")
+    assert sq["status"] == "Solve_Succeeded" and abs(sq["rel_diff"]) < 1e-4 and sq["dense_check"]
