@@ -78,6 +78,12 @@ _IPOPT_BASE = {
     # stall Ipopt in tiny regularised steps while L-BFGS converges in ~20 iterations;
     # multi-waypoint min_time uses the exact Hessian (Structure.hessian, measured)
     "hessian_approximation": "limited-memory",
+    # the L-BFGS update as extra rows/columns of the augmented system (one factorisation,
+    # one backsolve per solve) instead of Ipopt's default Sherman-Morrison form (~13
+    # backsolves per iteration with the history of 6). Measured, same-process A/B of cold
+    # plans (branch h-coarse, docs/mintime.md "h-coarse"): rest_to_rest with rotor rows
+    # 1.43-1.91 -> 1.01-1.15 s CPU, the same 33 iterations and duration (1.868815 s)
+    "limited_memory_aug_solver": "extended",
 }
 
 
@@ -317,6 +323,7 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
         else:
             opts["hess_lag"] = hess_rest
         opts["ipopt"]["hessian_approximation"] = "exact"
+        opts["ipopt"].pop("limited_memory_aug_solver")
         if st.hessian == "exact":
             # measured: the monotone barrier update fails waypoints_3d (500 iterations of
             # large regularisations), the adaptive one solves it in 42 and cuts the
