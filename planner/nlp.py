@@ -180,7 +180,7 @@ def _layout(sizes: list[tuple[str, int]]) -> dict:
 
 
 def _build(st: Structure, print_level: int, max_iter: int, tol: float,
-           callback) -> _Solver:
+           callback, warm: bool = False) -> _Solver:
     t0 = time.perf_counter()
     n, N, d = st.n_ctrl, st.n_colloc, st.degree
     knots = st.knots
@@ -329,6 +329,8 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
             # large regularisations), the adaptive one solves it in 42 and cuts the
             # iterations elsewhere by 10-70 %
             opts["ipopt"]["mu_strategy"] = "adaptive"
+    if warm:
+        opts["ipopt"].update(WARM_START_OPTIONS)
     if callback is not None:
         opts["iteration_callback"] = callback
         opts["iteration_callback_ignore_errors"] = True
@@ -348,16 +350,23 @@ def _n_g(st: Structure) -> int:
 
 _SOLVERS: dict = {}
 
+#: Ipopt options of the warm-started solvers (``get_solver(..., warm=True)``): the re-solve of
+#: a refined sample grid from the coarser grid's primal and dual solution.
+WARM_START_OPTIONS = {"warm_start_init_point": "yes", "mu_init": 1e-5,
+                      "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6}
+
 
 def get_solver(st: Structure, print_level: int, max_iter: int, tol: float,
-               with_callback: bool = False) -> tuple[_Solver, bool]:
+               with_callback: bool = False, warm: bool = False) -> tuple[_Solver, bool]:
     """Solver for structure ``st``, built once per process (returns ``(solver, was_cached)``).
-    ``with_callback`` is ignored: every solver carries the progress callback."""
-    key = (st, print_level, max_iter, tol)
+    ``with_callback`` is ignored: every solver carries the progress callback. ``warm``: the
+    solver starts from the given multipliers (``NLPInput.lam_x0``, ``lam_g0``) and a small
+    barrier parameter (:data:`WARM_START_OPTIONS`)."""
+    key = (st, print_level, max_iter, tol) + (("warm",) if warm else ())
     if key in _SOLVERS:
         return _SOLVERS[key], True
     cb = ProgressCallback(st.n_x, _n_g(st))
-    sv = _build(st, print_level, max_iter, tol, cb)
+    sv = _build(st, print_level, max_iter, tol, cb, warm)
     sv.callback = cb
     _SOLVERS[key] = sv
     return sv, False
@@ -379,6 +388,9 @@ class NLPInput:
     lbx: np.ndarray
     ubx: np.ndarray
     x0: np.ndarray
+    #: initial multipliers of the bounds on x and of the rows (warm-started solvers only)
+    lam_x0: np.ndarray | None = None
+    lam_g0: np.ndarray | None = None
 
 
 def pack_params(sv: _Solver, inp: NLPInput) -> np.ndarray:
@@ -438,7 +450,8 @@ def solve_nlp(sv: _Solver, inp: NLPInput, progress=None, budget=None, max_violat
         cb.iteration = 0
         cb.calls, cb.budget, cb.budget_hit, cb.max_violation = 0, budget, False, max_violation
     t0 = time.perf_counter()
-    res = sv.solver(x0=inp.x0, p=p, lbx=inp.lbx, ubx=inp.ubx, lbg=inp.lbg, ubg=inp.ubg)
+    kw = {} if inp.lam_g0 is None else {"lam_x0": inp.lam_x0, "lam_g0": inp.lam_g0}
+    res = sv.solver(x0=inp.x0, p=p, lbx=inp.lbx, ubx=inp.ubx, lbg=inp.lbg, ubg=inp.ubg, **kw)
     wall = time.perf_counter() - t0
     st = sv.solver.stats()
     status = str(st.get("return_status", "unknown"))
@@ -448,5 +461,6 @@ def solve_nlp(sv: _Solver, inp: NLPInput, progress=None, budget=None, max_violat
             status = "Maximum_Iterations_Exceeded"
         cb.target = None
     return {"x": np.array(res["x"]).ravel(), "g": np.array(res["g"]).ravel(),
+            "lam_x": np.array(res["lam_x"]).ravel(), "lam_g": np.array(res["lam_g"]).ravel(),
             "f": float(res["f"]), "status": status, "success": bool(st.get("success", False)),
             "iterations": int(st.get("iter_count", 0)), "solve_time_s": wall}

@@ -166,18 +166,23 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
     gram_cache = {}
     refinement = recentres = 0
     pr, warm = prob, False
+    prev = None                  # (solver, result, why) to warm-start the next solve from
     stats["allocation"] = "fixed"
     stats["allocation_stages"] = []
     while True:
         name, _, factor = stages[k]
         t0 = time.perf_counter()
+        dual = prev is not None and WARM_START[prev[2]]
         sv, cached = get_solver(pr.structure, opts.print_level, opts.max_iter, opts.tol,
-                                progress is not None)
+                                progress is not None, dual)
         stats["setup_time_s"] += 0.0 if cached else time.perf_counter() - t0
         gram = gram_cache.setdefault(pr.structure.smoothness_order, sv.gram)
         inp = _nlp_input(pr, sv, P0, T0, tau_wp, mode, fixed_s, gram, factor)
         if warm:
             inp.x0 = join_x(pr.structure, P, cy, s, tau_wp[1:-1])
+        if dual:
+            inp.lam_x0, inp.lam_g0 = warm_multipliers(prev[0], sv, prev[1])
+        prev = None
         polish = name == "polish"
         res = solve_nlp(sv, inp, progress, POLISH_MAX_ITER if polish else None,
                         POLISH_MAX_VIOLATION if polish else None)
@@ -208,6 +213,7 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
         elif k + 1 < len(stages):
             done.append((pr, (P, cy, s, tau_wp), res, k))
             k += 1
+            prev = (sv, res, "stage")
             stats["allocation"] = _label(stages[k])
             if stages[k][1] and not pr.structure.passage:
                 pr = pr.with_passage(windows(pr.knots, pr.structure.degree, tau_wp))
@@ -219,7 +225,43 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
             return None, margins, res
         refinement += 1
         sps *= 2
+        prev = (sv, res, "refinement")
         pr = pr.with_samples(sps)
+
+
+#: Which re-solves start from the previous solve's multipliers (:func:`warm_multipliers`)
+#: with a warm-started solver (``planner.nlp.WARM_START_OPTIONS``): after a refinement of the
+#: sample grid, and at the next stage of a free allocation (:func:`_stages`).
+WARM_START = {"refinement": True, "stage": False}
+
+
+def warm_multipliers(sv0, sv1, res0) -> tuple[np.ndarray, np.ndarray]:
+    """``(lam_x0, lam_g0)`` for solver ``sv1`` from the solution ``res0`` of solver ``sv0``, the
+    same problem up to its sample grid and free passage times: the rows' multipliers by block
+    name (a block that is new or changed size starts at 0), the sample rows' interpolated
+    linearly in tau and scaled by the ratio of the sample spacings (a sample's multiplier is a
+    force density times its spacing); the bound multipliers of ``(P, y, s)`` copied, those of
+    new passage times 0."""
+    lam_g0 = np.asarray(res0["lam_g"], dtype=float)
+    lam_g = np.zeros(sv1.n_g)
+    for name, sl in sv1.g_blocks.items():
+        sl0 = sv0.g_blocks.get(name)
+        if sl0 is None:
+            continue
+        if name == "colloc":
+            n_con = len(sv0.structure.con_names())
+            tc, tf = sv0.structure.tau_colloc, sv1.structure.tau_colloc
+            L0 = lam_g0[sl0].reshape(tc.size, n_con)                      # sample-major
+            ratio = (tc.size - 1) / (tf.size - 1)
+            lam_g[sl] = (np.stack([np.interp(tf, tc, L0[:, i]) for i in range(n_con)], axis=1)
+                         * ratio).reshape(-1)
+        elif sl0.stop - sl0.start == sl.stop - sl.start:
+            lam_g[sl] = lam_g0[sl0]
+    lam_x0 = np.asarray(res0["lam_x"], dtype=float)
+    lam_x = np.zeros(sv1.n_x)
+    n = min(sv0.n_x, sv1.n_x)
+    lam_x[:n] = lam_x0[:n]
+    return lam_x, lam_g
 
 
 def _checked(pr, P, T, tau_wp, cy):

@@ -1,0 +1,71 @@
+"""The refined grid's re-solve starts from the coarser grid's multipliers (planner.refine)."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from planner import refine
+from planner.api import PlanOptions, plan
+from planner.nlp import WARM_START_OPTIONS
+
+
+def _fake_solver(n_samples, n_con, blocks, n_x):
+    """The attributes of ``planner.nlp._Solver`` that :func:`refine.warm_multipliers` reads."""
+    g_blocks, i = {}, 0
+    for name, size in blocks + [("colloc", n_samples * n_con)]:
+        g_blocks[name] = slice(i, i + size)
+        i += size
+    st = SimpleNamespace(tau_colloc=np.linspace(0.0, 1.0, n_samples),
+                         con_names=lambda: [f"r{k}" for k in range(n_con)])
+    return SimpleNamespace(g_blocks=g_blocks, structure=st, n_g=i, n_x=n_x)
+
+
+def test_warm_multipliers_map_blocks_and_samples():
+    n_con = 2
+    c = _fake_solver(5, n_con, [("start_d0", 3), ("wp_pos", 3)], 10)
+    f = _fake_solver(9, n_con, [("start_d0", 3), ("wp_pos", 3), ("wp_order", 2)], 12)
+    lam_c = np.arange(c.n_g, dtype=float) + 1.0
+    lam_xc = np.arange(10, dtype=float) - 4.0
+    lam_x, lam_g = refine.warm_multipliers(c, f, {"lam_g": lam_c, "lam_x": lam_xc})
+    assert lam_g.shape == (f.n_g,) and lam_x.shape == (f.n_x,)
+    # boundary and waypoint rows copied, a new block at 0
+    np.testing.assert_array_equal(lam_g[f.g_blocks["start_d0"]], lam_c[c.g_blocks["start_d0"]])
+    np.testing.assert_array_equal(lam_g[f.g_blocks["wp_pos"]], lam_c[c.g_blocks["wp_pos"]])
+    np.testing.assert_array_equal(lam_g[f.g_blocks["wp_order"]], 0.0)
+    # samples: interpolated in tau per row, halved with the halved spacing; the integral
+    # (sum of the multipliers, trapezoid-like) is kept
+    Lc = lam_c[c.g_blocks["colloc"]].reshape(5, n_con)
+    Lf = lam_g[f.g_blocks["colloc"]].reshape(9, n_con)
+    np.testing.assert_allclose(Lf[::2], Lc / 2)
+    np.testing.assert_allclose(Lf[1::2], (Lc[:-1] + Lc[1:]) / 4)
+    np.testing.assert_array_equal(lam_x[:10], lam_xc)
+    np.testing.assert_array_equal(lam_x[10:], 0.0)
+
+
+def test_refinement_resolves_warm_to_the_same_plan(monkeypatch):
+    """rest_to_rest at 4 samples per span refines (twice: 61 -> 121 -> 241 samples); the warm
+    re-solves end at the cold ones' duration (measured: 1.868875 against 1.868814 s) and the
+    refined solves get the mapped multipliers."""
+    from slung.io.examples import load_example
+
+    m = load_example("rest_to_rest")
+    seen = []
+    real = refine.solve_nlp
+
+    def spy(sv, inp, *a, **k):
+        seen.append((sv.structure.n_colloc, inp.lam_g0 is not None,
+                     None if inp.lam_g0 is None else inp.lam_g0.size == sv.n_g))
+        return real(sv, inp, *a, **k)
+
+    monkeypatch.setattr(refine, "solve_nlp", spy)
+    warm = plan(m, PlanOptions(samples_per_span=4))
+    assert warm.stats["refinements"] >= 1
+    assert seen[0][1] is False and all(w and ok for _, w, ok in seen[1:])
+    monkeypatch.setitem(refine.WARM_START, "refinement", False)
+    cold = plan(m, PlanOptions(samples_per_span=4))
+    assert warm.duration == pytest.approx(cold.duration, rel=1e-4)
+    assert min(warm.stats["dense_check_margins"].values()) >= -PlanOptions().check_tol
+    assert WARM_START_OPTIONS["warm_start_init_point"] == "yes"
