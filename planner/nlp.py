@@ -323,7 +323,7 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
         else:
             opts["hess_lag"] = hess_rest
         opts["ipopt"]["hessian_approximation"] = "exact"
-        opts["ipopt"].pop("limited_memory_aug_solver")
+        opts["ipopt"].pop("limited_memory_aug_solver", None)
         if st.hessian == "exact":
             # measured: the monotone barrier update fails waypoints_3d (500 iterations of
             # large regularisations), the adaptive one solves it in 42 and cuts the

@@ -172,7 +172,8 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
     while True:
         name, _, factor = stages[k]
         t0 = time.perf_counter()
-        dual = prev is not None and WARM_START[prev[2]]
+        dual = (prev is not None and WARM_START[prev[2]]
+                and pr.structure.hessian in WARM_START_HESSIANS)
         sv, cached = get_solver(pr.structure, opts.print_level, opts.max_iter, opts.tol,
                                 progress is not None, dual)
         stats["setup_time_s"] += 0.0 if cached else time.perf_counter() - t0
@@ -231,8 +232,15 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
 
 #: Which re-solves start from the previous solve's multipliers (:func:`warm_multipliers`)
 #: with a warm-started solver (``planner.nlp.WARM_START_OPTIONS``): after a refinement of the
-#: sample grid, and at the next stage of a free allocation (:func:`_stages`).
+#: sample grid, and at the next stage of a free allocation (:func:`_stages`; off: measured,
+#: the free stage of a zig-zag of 8 took 55 -> 80..250 iterations, the polish of waypoints_3d
+#: 37 -> 52; an interior-point start near the old optimum does not pay when the optimum moves).
 WARM_START = {"refinement": True, "stage": False}
+#: ... and only for these Hessians. Measured (branch h-coarse, same process, docs/mintime.md):
+#: the L-BFGS re-solves after a refinement take 35 -> 15 iterations (x5/R), 46 -> 32 (obst/R),
+#: 134 -> 60 (rest_to_rest at 8 samples per span); the exact-Hessian ones 76 -> 76
+#: (zig-zag of 4 with rotor rows) and 31 -> 138 (zig-zag of 8, 25 -> 56 s CPU).
+WARM_START_HESSIANS = ("lbfgs",)
 
 
 def warm_multipliers(sv0, sv1, res0) -> tuple[np.ndarray, np.ndarray]:
