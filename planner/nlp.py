@@ -265,20 +265,29 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
     nz = NZ_LOAD + (N_YD if st.yaw else 0)                            # (vec Y, c[, psi])
     gcj, Jm = point_jac.map(N, "serial")(*args)                       # Jm: n_con x nz N
     cols = []
-    Es = [_sparse(np.repeat(Bstack[k], n_con, axis=0)) for k in range(N_XD)]  # (N n_con) x n
+    # one sparse product per coordinate a: J[r, a n + c] = sum_k Jm[con, z(a, k), j] B_k[j, c]
+    # (r = j n_con + con) = (A_a E)[r, c], A_a = [diag(m_a0) ... diag(m_a6)] (R x 7R, its
+    # nonzeros a permutation of Jm's), E = [B_0; ...; B_6] with each sample's basis row repeated
+    # n_con times (7R x n). Measured (branch h-coarse): the same bits as the 21 diag products
+    # summed before (rest_to_rest, zig-zag of 4, obstacle: identical control points), Jacobian
+    # callback 0.19-0.24 -> 0.14-0.155 s over rest_to_rest's 35 calls, build time unchanged.
+    R = N * n_con
+    jj, cc = np.meshgrid(np.arange(N), np.arange(n_con), indexing="ij")
+    base = (cc + n_con * nz * jj).reshape(-1)       # vec(Jm) index of (con, z=0, j), (j, con)
+    E = ca.vertcat(*[_sparse(np.repeat(Bstack[k], n_con, axis=0)) for k in range(N_XD)])
+    vJ = ca.vec(Jm)
 
-    def chain(first, n_k):
-        acc = None
-        for k in range(n_k):
-            m = ca.vec(Jm[:, list(range(first(k), nz * N, nz))])       # (j, con) order
-            term = ca.mtimes(ca.diag(m), Es[k])
-            acc = term if acc is None else acc + term
-        return acc
+    def chain_product(zs):
+        perm = np.concatenate([base + n_con * z for z in zs])
+        sp = ca.Sparsity(R, len(zs) * R, np.arange(len(zs) * R + 1).tolist(),
+                         np.tile(np.arange(R), len(zs)).tolist())
+        A = ca.sparsity_cast(vJ[perm.tolist()], sp)
+        return ca.mtimes(A, E if len(zs) == N_XD else E[:len(zs) * R, :])
 
     for a in range(3):
-        cols.append(chain(lambda k, a=a: a + 3 * k, N_XD))
+        cols.append(chain_product([a + 3 * k for k in range(N_XD)]))
     if st.yaw:
-        cols.append(chain(lambda k: NZ_LOAD + k, N_YD))
+        cols.append(chain_product([NZ_LOAD + k for k in range(N_YD)]))
     cols.append(ca.vec(Jm[:, list(range(IZ_C, nz * N, nz))]) / T0)
     if st.passage:                       # the samples do not depend on the passage times
         cols.append(ca.MX(n_con * N, len(st.passage)))
