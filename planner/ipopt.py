@@ -9,7 +9,9 @@ took a different iterate path and wrote different CSV bytes (measured on ``rest_
 ``OPENBLAS_NUM_THREADS`` once, when CasADi loads the Ipopt plugin (the first ``nlpsol``
 call), so :func:`ipopt_solver` sets it to 1 before that call unless the user has set it.
 The NLPs here are small and sparse (at most a few thousand variables): one thread is also
-the faster choice on 2 cores (measured, :mod:`planner.nlp`).
+the faster choice on 2 cores (measured, :mod:`planner.nlp`). The first call also sets the C
+allocator's thresholds so that MUMPS' per-factorisation workspace is reused rather than
+mapped afresh (:mod:`planner.allocator`).
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ import os
 
 import casadi as ca
 
+from .allocator import tune_allocator
+
 __all__ = ["BLAS_THREADS_ENV", "ipopt_solver"]
 
 #: Environment variable read by CasADi's OpenBLAS when the Ipopt plugin loads.
@@ -25,7 +29,8 @@ BLAS_THREADS_ENV = "OPENBLAS_NUM_THREADS"
 
 
 def ipopt_solver(name: str, problem: dict, opts: dict) -> ca.Function:
-    """``casadi.nlpsol(name, "ipopt", problem, opts)`` with a deterministic BLAS thread count.
+    """``casadi.nlpsol(name, "ipopt", problem, opts)`` with a deterministic BLAS thread count
+    (and the allocator thresholds of :func:`planner.allocator.tune_allocator`).
 
     Parameters
     ----------
@@ -42,4 +47,5 @@ def ipopt_solver(name: str, problem: dict, opts: dict) -> ca.Function:
         The solver.
     """
     os.environ.setdefault(BLAS_THREADS_ENV, "1")
+    tune_allocator()
     return ca.nlpsol(name, "ipopt", problem, opts)

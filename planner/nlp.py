@@ -44,10 +44,11 @@ import numpy as np
 
 from dynamics.flatness import N_PARAMS, N_XL_DERIVS
 
-from .boundary import END_ORDERS, N_END_ROWS, YAW_ROW_ORDERS
+from .boundary import N_END_ROWS, YAW_ROW_ORDERS
 from .ipopt import ipopt_solver
 from .limits import n_parameters, row_names
-from .passage import passage_rows
+from .nlp_rows import linear_rows
+from .nlp_rows import sparse_dm as _sparse
 from .progress import ProgressCallback
 from .sample_functions import NLPSOL_OPTIONS
 from .sample_functions import point_function as _point_function
@@ -157,20 +158,6 @@ class _Solver:
     hess_cb: object = None
 
 
-def _sparse(A: np.ndarray) -> ca.DM:
-    """DM with structural zeros where ``A`` is exactly 0 (B-spline bases have local support).
-
-    Built from the compressed columns directly (a dense ``DM(ndarray)`` conversion costs
-    seconds at 32 waypoints; numpy's ``nonzero`` instead of scipy's CSC keeps scipy out of
-    ``slung plan``'s imports: ~0.15 s).
-    """
-    A = np.asarray(A, dtype=float)
-    cols, rows = np.nonzero(A.T)                 # column-major: by column, rows ascending
-    colind = np.concatenate([[0], np.cumsum(np.bincount(cols, minlength=A.shape[1]))])
-    return ca.DM(ca.Sparsity(A.shape[0], A.shape[1], colind.tolist(), rows.tolist()),
-                 A[rows, cols].tolist())
-
-
 def _layout(sizes: list[tuple[str, int]]) -> dict:
     out, i = {}, 0
     for name, n in sizes:
@@ -199,49 +186,21 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
     P = ca.reshape(x[:3 * n], n, 3)
     cy = x[3 * n:4 * n] if st.yaw else None                          # yaw control points
     s = x[st.i_s]
-    tau_p = x[st.i_s + 1:] if st.passage else None                  # free passage times
     veh = p[p_layout["veh"]]
     T0 = p[p_layout["T0"]]
     w = p[p_layout["w"]]
     c = s / T0
 
-    # boundary rows (planner.boundary.END_ORDERS), normalised (k = 1 carries the velocity,
-    # hence the time scale)
-    g_parts, sizes = [], []
+    # the non-sample rows: an SX Function (planner.nlp_rows), called on the MX variables
+    xs, ps = ca.SX.sym("x", st.n_x), ca.SX.sym("p", n_p)
+    g_lin_sx, sizes = linear_rows(st, xs, ps, p_layout, B0, B1)
+    n_lin = g_lin_sx.numel()
+    g_lin = ca.Function("nlp_g_lin", [xs, ps], [g_lin_sx], ["x", "p"], ["g"])(x, p)
+    g_parts = [g_lin]
 
     def add(name, expr):
         g_parts.append(expr)
         sizes.append((name, expr.numel()))
-
-    for side, Bb in (("start", B0), ("goal", B1)):
-        for k in END_ORDERS:
-            row = Bb[k] / np.linalg.norm(Bb[k])
-            e = ca.mtimes(_sparse(row[None, :]), P).T
-            add(f"{side}_d{k}", e * c if k == 1 else e)
-    if nI and st.passage:
-        wp_pos, wp_vel, wp_yaw = passage_rows(st, P, cy, tau_p)
-        add("wp_pos", wp_pos)
-        add("wp_vel", wp_vel * c)
-    elif nI:
-        Wpos = ca.reshape(p[p_layout["Wpos"]], nI, n)
-        Wvel = ca.reshape(p[p_layout["Wvel"]], nI, n)
-        add("wp_pos", ca.vec(ca.mtimes(Wpos, P).T))
-        add("wp_vel", ca.vec(ca.mtimes(Wvel, P).T) * c)
-    if st.yaw:
-        # psi and the yaw state (planner.boundary: psi' at rest; psi'' is M_z's, free) at both
-        # ends (tau-derivative rows normalised; the derivatives' bounds are 0, so no time
-        # scale), psi at the interior waypoints
-        for side, Bb in (("yaw_start", B0), ("yaw_goal", B1)):
-            ords = list(YAW_ROW_ORDERS)
-            rows = Bb[ords] / np.linalg.norm(Bb[ords], axis=1, keepdims=True)
-            add(side, ca.mtimes(_sparse(rows), cy))
-        if nI:
-            add("wp_yaw", wp_yaw if st.passage else ca.mtimes(Wpos, cy))
-    if st.passage:
-        # segment durations in normalised time, bounded below (planner.passage)
-        add("wp_order", ca.diff(ca.vertcat(0.0, tau_p, 1.0)))
-
-    g_lin = ca.vertcat(*g_parts)
 
     # collocation: rows of Bs ordered (sample j, derivative k) -> columns of the 3 x 7N jet
     Bs = np.transpose(Bstack, (1, 0, 2)).reshape(N * N_XD, n)
@@ -292,7 +251,7 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
     if st.passage:                       # the samples do not depend on the passage times
         cols.append(ca.MX(n_con * N, len(st.passage)))
     jac_colloc = ca.horzcat(*cols)
-    jac_lin = ca.jacobian(g_lin, x)
+    jac_lin = ca.Function("nlp_jac_lin", [xs, ps], [ca.jacobian(g_lin_sx, xs)])(x, p)
     jac_g = ca.Function("nlp_jac_g", [x, p], [ca.vertcat(g_lin, ca.vec(gcj)),
                                                ca.vertcat(jac_lin, jac_colloc)],
                         ["x", "p"], ["g", "jac_g_x"])
@@ -319,8 +278,9 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
         if st.hessian == "exact" or st.passage:
             # exact Hessian of the objective and of the boundary/waypoint rows (with free
             # passage times also for "objective"); the samples' part is the callback's
-            n_lin = g_lin.numel()
-            H = H + ca.hessian(ca.dot(lam_g[:n_lin], g_lin), x)[0]
+            lam_lin = ca.SX.sym("lam_lin", n_lin)
+            H_lin = ca.hessian(ca.dot(lam_lin, g_lin_sx), xs)[0]
+            H = H + ca.Function("nlp_hess_lin", [xs, ps, lam_lin], [H_lin])(x, p, lam_g[:n_lin])
         hess_rest = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [ca.triu(H)],
                                 ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
         if st.hessian == "exact":
