@@ -166,6 +166,27 @@ def _layout(sizes: list[tuple[str, int]]) -> dict:
     return out
 
 
+def _linear_part(st: Structure, x, p, n_p: int, p_layout: dict, B0, B1):
+    """``(g_lin, its Jacobian, lam -> Hessian of lam^T g_lin, block sizes)`` on the MX
+    variables. With free passage times the rows are an SX Function with SX derivatives (the
+    MX AD of the piecewise passage rows cost 1.65 s and 260 MB of the 16-waypoint build;
+    docs/mintime.md "Allocator and build"); otherwise MX, whose matrix AD of the dense
+    parametric waypoint rows ``Wpos P`` is the cheaper one (the SX Jacobian of those took
+    1.44 s at 32 waypoints)."""
+    if not st.passage:
+        g_lin, sizes = linear_rows(st, x, p, p_layout, B0, B1)
+        return (g_lin, ca.jacobian(g_lin, x),
+                lambda lam: ca.hessian(ca.dot(lam, g_lin), x)[0], sizes)
+    xs, ps = ca.SX.sym("x", st.n_x), ca.SX.sym("p", n_p)
+    g_sx, sizes = linear_rows(st, xs, ps, p_layout, B0, B1)
+    lam_sx = ca.SX.sym("lam_lin", g_sx.numel())
+    g_fun = ca.Function("nlp_g_lin", [xs, ps], [g_sx], ["x", "p"], ["g"])
+    jac_fun = ca.Function("nlp_jac_lin", [xs, ps], [ca.jacobian(g_sx, xs)])
+    hess_fun = ca.Function("nlp_hess_lin", [xs, ps, lam_sx],
+                           [ca.hessian(ca.dot(lam_sx, g_sx), xs)[0]])
+    return g_fun(x, p), jac_fun(x, p), lambda lam: hess_fun(x, p, lam), sizes
+
+
 def _build(st: Structure, print_level: int, max_iter: int, tol: float,
            callback, warm: bool = False) -> _Solver:
     t0 = time.perf_counter()
@@ -191,11 +212,9 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
     w = p[p_layout["w"]]
     c = s / T0
 
-    # the non-sample rows: an SX Function (planner.nlp_rows), called on the MX variables
-    xs, ps = ca.SX.sym("x", st.n_x), ca.SX.sym("p", n_p)
-    g_lin_sx, sizes = linear_rows(st, xs, ps, p_layout, B0, B1)
-    n_lin = g_lin_sx.numel()
-    g_lin = ca.Function("nlp_g_lin", [xs, ps], [g_lin_sx], ["x", "p"], ["g"])(x, p)
+    # the non-sample rows (planner.nlp_rows), their Jacobian and Hessian
+    g_lin, jac_lin, hess_lin, sizes = _linear_part(st, x, p, n_p, p_layout, B0, B1)
+    n_lin = g_lin.numel()
     g_parts = [g_lin]
 
     def add(name, expr):
@@ -251,7 +270,6 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
     if st.passage:                       # the samples do not depend on the passage times
         cols.append(ca.MX(n_con * N, len(st.passage)))
     jac_colloc = ca.horzcat(*cols)
-    jac_lin = ca.Function("nlp_jac_lin", [xs, ps], [ca.jacobian(g_lin_sx, xs)])(x, p)
     jac_g = ca.Function("nlp_jac_g", [x, p], [ca.vertcat(g_lin, ca.vec(gcj)),
                                                ca.vertcat(jac_lin, jac_colloc)],
                         ["x", "p"], ["g", "jac_g_x"])
@@ -278,9 +296,7 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
         if st.hessian == "exact" or st.passage:
             # exact Hessian of the objective and of the boundary/waypoint rows (with free
             # passage times also for "objective"); the samples' part is the callback's
-            lam_lin = ca.SX.sym("lam_lin", n_lin)
-            H_lin = ca.hessian(ca.dot(lam_lin, g_lin_sx), xs)[0]
-            H = H + ca.Function("nlp_hess_lin", [xs, ps, lam_lin], [H_lin])(x, p, lam_g[:n_lin])
+            H = H + hess_lin(lam_g[:n_lin])
         hess_rest = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [ca.triu(H)],
                                 ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
         if st.hessian == "exact":

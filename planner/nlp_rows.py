@@ -37,10 +37,11 @@ def linear_rows(st, x, p, p_layout: dict, B0, B1):
     (``st``: the :class:`planner.nlp.Structure`; ``B0``, ``B1``: the basis rows of
     derivatives 0..6 at tau = 0 and 1).
 
-    ``planner.nlp._build`` builds them in SX, once, and calls them (and their SX Jacobian and
-    Hessian) from the MX NLP: with free passage times the MX Jacobian and Hessian of the
-    piecewise passage rows (:func:`planner.passage.passage_rows`) cost 1.65 s and 260 MB of
-    the 16-waypoint build (measured, docs/mintime.md "Allocator and build").
+    ``planner.nlp._linear_part`` builds them in SX when the passage times are free (the MX
+    Jacobian and Hessian of the piecewise passage rows, :func:`planner.passage.passage_rows`,
+    cost 1.65 s and 260 MB of the 16-waypoint build) and in MX otherwise (the MX Jacobian of
+    the dense parametric rows ``Wpos P`` is the cheaper one); docs/mintime.md "Allocator
+    and build".
     """
     n, nI = st.n_ctrl, st.n_interior
     P = ca.reshape(x[:3 * n], n, 3)
