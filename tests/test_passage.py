@@ -202,3 +202,50 @@ def test_polish_budget_stops_it_and_hands_on_the_free_stage(monkeypatch, zigzag_
     assert res.stats["allocation"] == "free (polish stage: Maximum_Iterations_Exceeded)"
     assert res.duration > polished.duration * 1.005
     assert _met_at_times(res) < WAYPOINT_TOL
+
+
+@pytest.mark.parametrize("yaw", [False, True])
+def test_sx_linear_rows_equal_the_mx_formulation(yaw):
+    """planner.nlp._linear_part with free passage times (SX rows, SX Jacobian and Hessian,
+    called from MX) against the same rows built in MX and differentiated by casadi's MX AD
+    (the formulation before): values, Jacobian and the Hessian of lam^T g at an arbitrary
+    point. Tolerance: both are the same polynomials in a different summation order."""
+    import casadi as ca
+
+    from planner.nlp import _layout, _linear_part
+    from planner.nlp_rows import linear_rows
+
+    m = _zigzag(4)
+    lim = resolve_limits(m, PlanOptions())
+    n, d = 30, 7
+    kn = clamped_uniform_knots(n, d)
+    wins = windows(kn, d, [0, 0.2, 0.45, 0.7, 1.0])
+    st = Structure(degree=d, n_ctrl=n, n_colloc=2 * (n - d) + 1, n_interior=3,
+                   rows=active_rows(lim), smoothness_order=4, hessian="exact", yaw=yaw,
+                   passage=wins)
+    B0 = np.vstack([basis_matrix(kn, d, [0.0], k) for k in range(7)])
+    B1 = np.vstack([basis_matrix(kn, d, [1.0], k) for k in range(7)])
+    lay = _layout([("veh", 3), ("T0", 1), ("lp", 2)])
+    n_p = 6
+    x, p = ca.MX.sym("x", st.n_x), ca.MX.sym("p", n_p)
+    g_sx, jac_sx, hess_sx, sizes = _linear_part(st, x, p, n_p, lay, B0, B1)
+    g_mx, sizes_mx = linear_rows(st, x, p, lay, B0, B1)
+    assert sizes == sizes_mx and {"wp_pos", "wp_vel", "wp_order"} <= {s for s, _ in sizes}
+    lam = ca.MX.sym("lam", g_mx.numel())
+    f = ca.Function("f", [x, p, lam], [g_sx, jac_sx, hess_sx(lam), g_mx,
+                                       ca.jacobian(g_mx, x), ca.hessian(ca.dot(lam, g_mx), x)[0]])
+    rng = np.random.default_rng(3)
+    xv = rng.normal(size=st.n_x) * 0.3
+    xv[st.i_s] = 1.3
+    lo, hi = window_bounds(kn, d, wins)
+    xv[st.i_s + 1:] = lo + (hi - lo) * rng.uniform(0.2, 0.8, 3)
+    pv = np.array([0.5, 0.087, 1.0, 2.1, 0.0, 0.0])
+    out = [np.array(ca.densify(v)) for v in f(xv, pv, rng.normal(size=g_mx.numel()))]
+    for a, b in zip(out[:3], out[3:], strict=True):
+        assert np.abs(b).max() > 0
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * np.abs(b).max())
+    # the passage times' rows carry their curvature (tau-tau, tau-P and tau-s blocks)
+    tau = slice(st.i_s + 1, st.n_x)
+    assert np.abs(out[5][tau]).max() > 0
+    np.testing.assert_allclose(out[2][tau], out[5][tau], rtol=0,
+                               atol=1e-9 * np.abs(out[5][tau]).max())
