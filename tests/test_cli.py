@@ -325,6 +325,14 @@ def test_plan_plot_and_verify(tmp_path, capsys):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "r.png" in out
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.csv", "r.json", "r.png"]
+    # the permissions of a normally created file (0666 minus the umask), not the owner-only
+    # 0600 of the temporary files they are written through
+    probe = tmp_path / "probe"
+    probe.write_bytes(b"")
+    normal = probe.stat().st_mode & 0o777
+    probe.unlink()
+    assert {n: (tmp_path / n).stat().st_mode & 0o777 for n in ("r.csv", "r.json", "r.png")} \
+        == dict.fromkeys(("r.csv", "r.json", "r.png"), normal)
     if "verification PASSED" in out:
         assert rc == 0 and "slung: error" not in err
     else:

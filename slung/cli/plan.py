@@ -71,26 +71,19 @@ def _print_examples() -> int:
 
 def _write_plot(result: Any, mission: Any, csv_path: str) -> str:
     """Save :func:`slung.viz.plan_figure` next to the CSV as PNG (atomically)."""
-    import tempfile
-
     import matplotlib
     matplotlib.use("Agg")  # the CLI never opens a window
     import matplotlib.pyplot as plt
 
+    from slung.io.atomic import write_atomically
     from slung.viz import plan_figure
 
     png = os.path.splitext(csv_path)[0] + ".png"
     fig = plan_figure(result.samples(), result.sidecar(), obstacles=list(mission.obstacles))
-    fd, tmp = tempfile.mkstemp(prefix=".slung-", suffix=".png",
-                               dir=os.path.dirname(os.path.abspath(png)))
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=120, format="png")
-        os.replace(tmp, png)
+        write_atomically(png, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
     finally:
         plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return png
 
 

@@ -121,17 +121,9 @@ def add_parser(subparsers: Any) -> None:
 
 
 def _save(fig, path: str) -> None:
-    import tempfile
+    from slung.io.atomic import write_atomically
 
-    d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".slung-", suffix=".png", dir=d)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=110, format="png")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
 
 
 def _mujoco_options(args: argparse.Namespace):

@@ -10,7 +10,7 @@ import tempfile
 
 from dynamics.errors import InvalidInputError
 
-__all__ = ["replace_atomically", "atomic_target", "write_atomically"]
+__all__ = ["replace_atomically", "atomic_target", "write_atomically", "set_normal_mode"]
 
 
 def _umask() -> int:
@@ -19,13 +19,16 @@ def _umask() -> int:
     return mask
 
 
-def replace_atomically(tmp: str, path: str) -> None:
-    """Rename the finished temporary file ``tmp`` onto ``path``.
-
-    ``tempfile.mkstemp`` creates files readable by the owner only; the result gets the
-    permissions of a normally created file (0666 minus the umask) first.
-    """
+def set_normal_mode(tmp: str) -> None:
+    """Give the temporary file ``tmp`` the permissions of a normally created file (0666 minus
+    the umask): ``tempfile.mkstemp`` creates files readable by the owner only."""
     os.chmod(tmp, 0o666 & ~_umask())
+
+
+def replace_atomically(tmp: str, path: str) -> None:
+    """Rename the finished temporary file ``tmp`` onto ``path``, with the permissions of a
+    normally created file (:func:`set_normal_mode`)."""
+    set_normal_mode(tmp)
     os.replace(tmp, path)
 
 

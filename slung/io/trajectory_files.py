@@ -24,6 +24,7 @@ import numpy as np
 
 from dynamics.errors import InvalidInputError, TrajectoryFileError
 
+from .atomic import set_normal_mode
 from .csv_format import (  # noqa: F401 - the format's public names, re-exported
     CSV_COLUMNS,
     EXTENSION_ORDER,
@@ -158,6 +159,8 @@ def _write_chunks(csv_path, chunks: Iterable[Mapping[str, Any]],
             temps.append(backup)
             with open(json_path, "rb") as src, os.fdopen(fd, "wb") as dst:
                 dst.write(src.read())
+        set_normal_mode(tmp_json)       # not mkstemp's owner-only 0600
+        set_normal_mode(tmp_csv)
         os.replace(tmp_json, json_path)
         json_replaced = True
         os.replace(tmp_csv, csv_path)
