@@ -17,6 +17,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 import tempfile
 from typing import Any, Iterable, Mapping
 
@@ -159,6 +160,7 @@ def _write_chunks(csv_path, chunks: Iterable[Mapping[str, Any]],
             temps.append(backup)
             with open(json_path, "rb") as src, os.fdopen(fd, "wb") as dst:
                 dst.write(src.read())
+            shutil.copymode(json_path, backup)      # a restored sidecar keeps its mode
         set_normal_mode(tmp_json)       # not mkstemp's owner-only 0600
         set_normal_mode(tmp_csv)
         os.replace(tmp_json, json_path)
