@@ -73,19 +73,26 @@ def test_window_edge_detection():
     assert not at_window_edge(kn, 7, wins, [lo[0], mid[1], mid[2]])    # 0 is the start
 
 
-@pytest.mark.parametrize("yaw", [False, True])
-def test_exact_hessian_with_passage_times_matches_automatic_differentiation(
-        yaw, vm_sample_functions):
-    """SampleHessian + the passage rows' curvature (tau-tau and tau-P blocks) equal casadi's
-    AD Hessian of the whole Lagrangian at an arbitrary point and multipliers."""
-    m = _zigzag(4)
-    lim = resolve_limits(m, PlanOptions())
+def _passage_structure(yaw: bool):
+    """``(Structure, knots, windows)``: the exact-Hessian NLP of the 4-waypoint zig-zag's
+    limits with 30 control points and its 3 passage times free."""
+    lim = resolve_limits(_zigzag(4), PlanOptions())
     n, d = 30, 7
     kn = clamped_uniform_knots(n, d)
     wins = windows(kn, d, [0, 0.2, 0.45, 0.7, 1.0])
     st = Structure(degree=d, n_ctrl=n, n_colloc=2 * (n - d) + 1, n_interior=3,
                    rows=active_rows(lim), smoothness_order=4, hessian="exact", yaw=yaw,
                    passage=wins)
+    return st, kn, wins
+
+
+@pytest.mark.parametrize("yaw", [False, True])
+def test_exact_hessian_with_passage_times_matches_automatic_differentiation(
+        yaw, vm_sample_functions):
+    """SampleHessian + the passage rows' curvature (tau-tau and tau-P blocks) equal casadi's
+    AD Hessian of the whole Lagrangian at an arbitrary point and multipliers."""
+    st, kn, wins = _passage_structure(yaw)
+    d = st.degree
     sv, _ = get_solver(st, 0, 10, 1e-6)
     rng = np.random.default_rng(1)
     x = rng.normal(size=sv.n_x) * 0.3
@@ -215,14 +222,8 @@ def test_sx_linear_rows_equal_the_mx_formulation(yaw):
     from planner.nlp import _layout, _linear_part
     from planner.nlp_rows import linear_rows
 
-    m = _zigzag(4)
-    lim = resolve_limits(m, PlanOptions())
-    n, d = 30, 7
-    kn = clamped_uniform_knots(n, d)
-    wins = windows(kn, d, [0, 0.2, 0.45, 0.7, 1.0])
-    st = Structure(degree=d, n_ctrl=n, n_colloc=2 * (n - d) + 1, n_interior=3,
-                   rows=active_rows(lim), smoothness_order=4, hessian="exact", yaw=yaw,
-                   passage=wins)
+    st, kn, wins = _passage_structure(yaw)
+    d = st.degree
     B0 = np.vstack([basis_matrix(kn, d, [0.0], k) for k in range(7)])
     B1 = np.vstack([basis_matrix(kn, d, [1.0], k) for k in range(7)])
     lay = _layout([("veh", 3), ("T0", 1), ("lp", 2)])
