@@ -102,10 +102,8 @@ def plot_file(csv_path: str, output: str | None = None, *, dpi: int = 120,
     Returns the PNG path (default: ``csv_path`` with ``.png``).  Raises
     :class:`~dynamics.errors.TrajectoryFileError` for a bad file (nothing is written).
     """
-    import tempfile
-
     from dynamics.errors import InvalidInputError
-    from slung.io.atomic import replace_atomically
+    from slung.io.atomic import write_atomically
     from slung.viz import plan_figure
 
     out = output or os.path.splitext(csv_path)[0] + ".png"
@@ -116,15 +114,7 @@ def plot_file(csv_path: str, output: str | None = None, *, dpi: int = 120,
     traj = _read(csv_path)
     _warn_rows(traj)
     fig = plan_figure(traj.samples, traj.sidecar, n_vehicles=snapshots)
-    fd, tmp = tempfile.mkstemp(prefix=".slung-", suffix=".png",
-                               dir=os.path.dirname(os.path.abspath(out)))
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=dpi, format="png")
-        replace_atomically(tmp, out)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    write_atomically(out, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png"))
     return out
 
 
