@@ -420,12 +420,15 @@ def join_x(st: Structure, P, cy, s, tau_int=None) -> np.ndarray:
     return np.concatenate(parts)
 
 
-def solve_nlp(sv: _Solver, inp: NLPInput, progress=None, budget=None, max_violation=None):
+def solve_nlp(sv: _Solver, inp: NLPInput, progress=None, budget=None, max_violation=None,
+              keep_best=None):
     """Run Ipopt once; returns x, status, stats (no exceptions for solver failures).
 
     ``budget``: stop after this many iterations, ``max_violation``: when an iterate violates a
     row's bounds by more (status ``Maximum_Iterations_Exceeded`` either way, as at Ipopt's own
-    ``max_iter``, which is fixed when the cached solver is built).
+    ``max_iter``, which is fixed when the cached solver is built). ``keep_best``: also return
+    ``best_x``, the iterate of least objective among those violating no row by more than
+    this (None when there was none).
     """
     p = pack_params(sv, inp)
     cb = sv.callback
@@ -434,18 +437,21 @@ def solve_nlp(sv: _Solver, inp: NLPInput, progress=None, budget=None, max_violat
         cb.lbg, cb.ubg = inp.lbg, inp.ubg
         cb.iteration = 0
         cb.calls, cb.budget, cb.budget_hit, cb.max_violation = 0, budget, False, max_violation
+        cb.keep_best, cb.best = keep_best, None
     t0 = time.perf_counter()
     kw = {} if inp.lam_g0 is None else {"lam_x0": inp.lam_x0, "lam_g0": inp.lam_g0}
     res = sv.solver(x0=inp.x0, p=p, lbx=inp.lbx, ubx=inp.ubx, lbg=inp.lbg, ubg=inp.ubg, **kw)
     wall = time.perf_counter() - t0
     st = sv.solver.stats()
     status = str(st.get("return_status", "unknown"))
+    best = None
     if cb is not None:
-        cb.budget = cb.max_violation = None
+        cb.budget = cb.max_violation = cb.keep_best = None
         if cb.budget_hit and status == "User_Requested_Stop":
             status = "Maximum_Iterations_Exceeded"
         cb.target = None
-    return {"x": np.array(res["x"]).ravel(), "g": np.array(res["g"]).ravel(),
+        best, cb.best = (cb.best[1] if cb.best is not None else None), None
+    return {"best_x": best, "x": np.array(res["x"]).ravel(), "g": np.array(res["g"]).ravel(),
             "lam_x": np.array(res["lam_x"]).ravel(), "lam_g": np.array(res["lam_g"]).ravel(),
             "f": float(res["f"]), "status": status, "success": bool(st.get("success", False)),
             "iterations": int(st.get("iter_count", 0)), "solve_time_s": wall}

@@ -33,8 +33,12 @@ class ProgressCallback(StopRequest, ca.Callback):   # StopRequest: Ctrl-C (issue
         #: stop the running solve when the largest bound violation of g exceeds this (None:
         #: never; a warm-started solve that wanders off)
         self.max_violation = None
+        #: remember the iterate of least objective among those that violate no row by more
+        #: than this (None: off); ``best`` is then ``(objective, x)`` or None
+        self.keep_best = None
+        self.best = None
         names = ca.nlpsol_out()
-        self._i_g, self._i_f = names.index("g"), names.index("f")
+        self._i_g, self._i_f, self._i_x = names.index("g"), names.index("f"), names.index("x")
         self.construct(name, {})
 
     def get_n_in(self):
@@ -59,19 +63,21 @@ class ProgressCallback(StopRequest, ca.Callback):   # StopRequest: Ctrl-C (issue
         """:meth:`eval` on CasADi's buffers (zero-copy): ``ca.Callback.eval`` first converts
         all six nlpsol outputs (x, g, multipliers) to DM, ~0.3 ms per iteration (measured:
         10 ms of rest_to_rest's 34 iterations)."""
-        g, f = arg[self._i_g], arg[self._i_f]
+        g, f, x = arg[self._i_g], arg[self._i_f], arg[self._i_x]
         stop = self._decide(
             lambda: np.frombuffer(g, dtype=float) if self._sizes["g"][0] else np.zeros(0),
-            lambda: float(np.frombuffer(f, dtype=float)[0]))
+            lambda: float(np.frombuffer(f, dtype=float)[0]),
+            lambda: np.frombuffer(x, dtype=float).copy())
         np.frombuffer(res[0], dtype=float)[0] = stop
         return 0
 
     def eval(self, arg):
         names = ca.nlpsol_out()
         return [self._decide(lambda: arg[names.index("g")].full().ravel(),
-                             lambda: float(arg[names.index("f")]))]
+                             lambda: float(arg[names.index("f")]),
+                             lambda: arg[names.index("x")].full().ravel())]
 
-    def _decide(self, g_values, f_value) -> int:
+    def _decide(self, g_values, f_value, x_values) -> int:
         """1 to stop Ipopt (Ctrl-C, iteration budget, violation cap), else 0; calls
         ``target(iteration, objective, inf_pr)``."""
         if StopRequest.stop_now():       # Ctrl-C (issue 14): Ipopt stops, User_Requested_Stop
@@ -81,13 +87,18 @@ class ProgressCallback(StopRequest, ca.Callback):   # StopRequest: Ctrl-C (issue
             self.budget_hit = True       # an iteration budget (deterministic, unlike CPU time)
             return 1
         inf_pr = 0.0
-        if self.target is not None or self.max_violation is not None:
+        if (self.target is not None or self.max_violation is not None
+                or self.keep_best is not None):
             gval = g_values()
             if self.lbg is not None and gval.size:
                 inf_pr = float(max(0.0, np.max(self.lbg - gval), np.max(gval - self.ubg)))
             if self.max_violation is not None and inf_pr > self.max_violation:
                 self.budget_hit = True
                 return 1
+            if self.keep_best is not None and inf_pr <= self.keep_best:
+                f = f_value()
+                if self.best is None or f < self.best[0]:
+                    self.best = (f, x_values())
         if self.target is not None:
             it = self.iteration
             self.iteration += 1

@@ -137,6 +137,23 @@ def _stages(free: bool, fixed_s: bool) -> list:
     return out
 
 
+#: How many times a free stage that ended without converging (Ipopt's iteration budget) is
+#: started again from its last iterate when that iterate is already shorter than the
+#: previous stage's optimum (:func:`_restartable`).
+FREE_RESTARTS = 2
+#: A free stage remembers its iterate of least objective among those violating no
+#: (normalised) row by more than this; a restart starts there (:func:`planner.nlp.solve_nlp`).
+RESTART_FEASIBLE = 1e-3
+
+
+def _restartable(x, s: float, tau_wp, s_prev: float) -> bool:
+    """Whether a failed free stage's last iterate (time scale ``s``, allocation ``tau_wp``)
+    is worth a restart: finite, strictly ordered passage times, and a duration at least
+    0.1 % shorter than the previous stage's optimum (time scale ``s_prev``)."""
+    return bool(np.all(np.isfinite(x)) and np.all(np.diff(tau_wp) > 0)
+                and s > s_prev * (1.0 + 1e-3))
+
+
 def _label(stage) -> str:
     """``stats["allocation"]`` of a stage's plan: "free" when its passage times were free."""
     return "free" if stage[1] else "fixed"
@@ -162,9 +179,10 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
     tau_wp = np.asarray(tau_wp, dtype=float)
     stages = _stages(prob.free_passage(), fixed_s)
     k = 0                                    # the stage being solved
-    done = []                                # successful stages: (pr, solution, res, k)
+    done = []                      # successful stages: (pr, solution, res, k, solver)
     gram_cache = {}
-    refinement = recentres = 0
+    refinement = recentres = restarts = 0
+    restart_s = 0.0
     pr, warm = prob, False
     prev = None                  # (solver, result, why) to warm-start the next solve from
     stats["allocation"] = "fixed"
@@ -186,7 +204,8 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
         prev = None
         polish = name == "polish"
         res = solve_nlp(sv, inp, progress, POLISH_MAX_ITER if polish else None,
-                        POLISH_MAX_VIOLATION if polish else None)
+                        POLISH_MAX_VIOLATION if polish else None,
+                        RESTART_FEASIBLE if name == "free" else None)
         stats["iterations"] += res["iterations"]
         stats["solve_time_s"] += res["solve_time_s"]
         stats["refinements"] = refinement
@@ -199,9 +218,27 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
         if res["status"] not in SUCCESS:
             if not done:
                 return None, _checked(pr, P, T0 / s, tau_wp, cy)[1], res
+            x_r = res["x"] if res.get("best_x") is None else res["best_x"]
+            P_r, cy_r, s_r = split_x(pr.structure, x_r)
+            tau_r = np.concatenate([[0.0], split_passage(pr.structure, x_r), [1.0]])
+            if (name == "free" and restarts < FREE_RESTARTS
+                    and _restartable(x_r, s_r, tau_r, max(done[-1][1][2], restart_s))):
+                # Ipopt ran out of iterations on the way to a shorter plan: start the same
+                # stage again from its best nearly feasible iterate (else its last one),
+                # with a fresh barrier and re-centred windows
+                restarts += 1
+                stats["free_restarts"] = restarts
+                stats.setdefault("free_restart_starts", []).append(
+                    (round(float(s_r / done[-1][1][2]), 4),
+                     res.get("best_x") is not None))
+                P, cy, s, tau_wp = P_r, cy_r, s_r, tau_r
+                restart_s = s_r          # a further restart must start from a shorter plan
+                pr = pr.with_passage(windows(pr.knots, pr.structure.degree, tau_wp))
+                continue
             # this stage failed: go on from the last successful one's optimum (no later stage)
             failed = res["status"]
-            pr, (P, cy, s, tau_wp), res, k = done.pop()
+            # (with its own solver: a refinement warm-starts from res, so the two must agree)
+            pr, (P, cy, s, tau_wp), res, k, sv = done.pop()
             stats["allocation"] = f"{_label(stages[k])} ({name} stage: {failed})"
             stages = stages[:k + 1]
             pr = pr.with_samples(sps)
@@ -212,7 +249,7 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
             pr = pr.with_passage(windows(pr.knots, pr.structure.degree, tau_wp))
             continue
         elif k + 1 < len(stages):
-            done.append((pr, (P, cy, s, tau_wp), res, k))
+            done.append((pr, (P, cy, s, tau_wp), res, k, sv))
             k += 1
             prev = (sv, res, "stage")
             stats["allocation"] = _label(stages[k])

@@ -195,6 +195,68 @@ def test_failed_free_stage_falls_back_to_the_fixed_allocation(monkeypatch, zigza
     assert res.duration == pytest.approx(fixed.duration, rel=1e-6)
 
 
+def test_refinement_after_a_failed_free_stage_warm_starts_from_the_fixed_solver(monkeypatch,
+                                                                               zigzag_plans):
+    """After a failed free stage hands back the fixed allocation's optimum, a grid refinement
+    warm-starts from that optimum's multipliers: they must be read with the fixed stage's
+    solver (the free one has the ordering rows too). Found on a random 8-waypoint mission
+    (benchmarks/ensemble_ab.py, seed 19): ``ValueError: cannot reshape array of size 1118
+    into shape (225,5)`` out of ``warm_multipliers``."""
+    real = solve_mod.solve_nlp
+
+    def failing(sv, inp, progress=None, *limits):
+        res = real(sv, inp, progress, *limits)
+        if sv.structure.passage:
+            res["status"] = "Maximum_Iterations_Exceeded"
+        return res
+
+    monkeypatch.setattr(solve_mod, "solve_nlp", failing)
+    monkeypatch.setattr(solve_mod, "FREE_RESTARTS", 0)
+    monkeypatch.setattr(solve_mod, "WARM_START_HESSIANS", ("lbfgs", "exact"))
+    m, fixed, _ = zigzag_plans
+    res = plan(m, PlanOptions(samples_per_span=2))        # too coarse: the check refines
+    assert res.stats["refinements"] >= 1
+    assert res.stats["allocation"].startswith("fixed (free stage: Maximum_Iter")
+    # from 2 samples per span and a warm start: another local optimum of the fixed allocation
+    # (measured 2.9917 s against 2.9584 s)
+    assert res.duration == pytest.approx(fixed.duration, rel=0.03)
+
+
+def test_free_stage_out_of_iterations_restarts_from_its_last_iterate(monkeypatch, zigzag_plans):
+    """A free stage stopped by its iteration budget while already shorter than the fixed
+    allocation is solved again from where it stopped (``planner.refine.FREE_RESTARTS``)
+    instead of handing back the fixed allocation's plan: on random 8-waypoint missions that
+    was 6.106 -> 3.986 s (docs/mintime.md, "Restarting a free stage")."""
+    real = solve_mod.solve_nlp
+    calls = []
+
+    def short_budget(sv, inp, progress=None, *limits):
+        calls.append(sv.structure.passage)
+        if sv.structure.passage and sum(1 for c in calls if c) == 1:
+            return real(sv, inp, progress, 6)        # the first free solve: 6 iterations
+        return real(sv, inp, progress, *limits)
+
+    monkeypatch.setattr(solve_mod, "solve_nlp", short_budget)
+    m, fixed, free = zigzag_plans
+    res = plan(m, PlanOptions())
+    stages = res.stats["allocation_stages"]
+    assert stages[1] == ("free", "Maximum_Iterations_Exceeded", 6)
+    assert stages[2][:2] == ("free", "Solve_Succeeded")
+    assert res.stats["free_restarts"] == 1
+    assert res.stats["allocation"] == "free"
+    # another start, so possibly another local optimum (measured 2.6581 s against 2.6503 s
+    # without the budget), far from the fixed allocation's 2.9584 s
+    assert res.duration < 0.99 * fixed.duration
+    assert res.duration == pytest.approx(free.duration, rel=0.01)
+    assert _met_at_times(res) < WAYPOINT_TOL
+    # without the restart the same budget hands back the fixed allocation's plan
+    monkeypatch.setattr(solve_mod, "FREE_RESTARTS", 0)
+    calls.clear()
+    res0 = plan(m, PlanOptions())
+    assert res0.stats["allocation"].startswith("fixed (free stage: Maximum_Iter")
+    assert res0.duration == pytest.approx(fixed.duration, rel=1e-6)
+
+
 @pytest.mark.parametrize("limit", ["POLISH_MAX_ITER", "POLISH_MAX_VIOLATION"])
 def test_polish_budget_stops_it_and_hands_on_the_free_stage(monkeypatch, zigzag_plans, limit):
     """The polish stops at its iteration budget or at its violation guard (here both made
