@@ -185,7 +185,7 @@ def test_failed_free_stage_falls_back_to_the_fixed_allocation(monkeypatch, zigza
     def failing(sv, inp, progress=None, *limits):
         res = real(sv, inp, progress, *limits)
         if sv.structure.passage:
-            res["status"] = "Maximum_Iterations_Exceeded"
+            res["status"], res["best_x"] = "Maximum_Iterations_Exceeded", None
         return res
 
     monkeypatch.setattr(solve_mod, "solve_nlp", failing)
@@ -207,7 +207,7 @@ def test_refinement_after_a_failed_free_stage_warm_starts_from_the_fixed_solver(
     def failing(sv, inp, progress=None, *limits):
         res = real(sv, inp, progress, *limits)
         if sv.structure.passage:
-            res["status"] = "Maximum_Iterations_Exceeded"
+            res["status"], res["best_x"] = "Maximum_Iterations_Exceeded", None
         return res
 
     monkeypatch.setattr(solve_mod, "solve_nlp", failing)
@@ -220,6 +220,34 @@ def test_refinement_after_a_failed_free_stage_warm_starts_from_the_fixed_solver(
     # from 2 samples per span and a warm start: another local optimum of the fixed allocation
     # (measured 2.9917 s against 2.9584 s)
     assert res.duration == pytest.approx(fixed.duration, rel=0.03)
+
+
+def test_failed_free_stage_hands_on_its_best_feasible_iterate(monkeypatch, zigzag_plans):
+    """A free stage that never converges (here: every free solve reported out of iterations,
+    no restart) but passed a nearly feasible iterate shorter than the fixed allocation's
+    optimum returns that iterate's plan when the dense check passes, not the fixed plan."""
+    real = solve_mod.solve_nlp
+
+    def failing(sv, inp, progress=None, *limits):
+        res = real(sv, inp, progress, *limits)
+        if sv.structure.passage:
+            res["status"] = "Maximum_Iterations_Exceeded"
+            res["x"] = np.full_like(res["x"], np.nan)      # the last iterate is useless
+        return res
+
+    monkeypatch.setattr(solve_mod, "solve_nlp", failing)
+    monkeypatch.setattr(solve_mod, "FREE_RESTARTS", 0)
+    m, fixed, free = zigzag_plans
+    res = plan(m, PlanOptions())
+    assert res.stats["allocation"] == ("free (free stage: Maximum_Iterations_Exceeded, best "
+                                       "feasible iterate)")
+    assert res.success and res.status == "Maximum_Iterations_Exceeded"
+    assert res.duration < 0.99 * fixed.duration
+    # the free stage's best iterate is (up to Ipopt's tolerance) its optimum here: the free
+    # plan before the polish, 2.6812 s (measured), against the polished 2.6503 s
+    assert free.duration <= res.duration < 1.02 * free.duration
+    assert _met_at_times(res) < WAYPOINT_TOL
+    assert min(res.stats["dense_check_margins"].values()) >= -PlanOptions().check_tol
 
 
 def test_free_stage_out_of_iterations_restarts_from_its_last_iterate(monkeypatch, zigzag_plans):
