@@ -154,8 +154,8 @@ def _restartable(x, s: float, tau_wp, s_prev: float) -> bool:
                 and s > s_prev * (1.0 + 1e-3))
 
 
-def _best_iterate(pr, best, s_prev: float, T0: float, res: dict, stats: dict):
-    """The plan of a failed free stage's best nearly feasible iterate ``best`` (from
+def _best_iterate(pr, name: str, best, s_prev: float, T0: float, res: dict, stats: dict):
+    """The plan of a failed free or polish stage's best nearly feasible iterate ``best`` (from
     :func:`planner.nlp.solve_nlp` ``keep_best``, over its restarts) when it is shorter than
     the previous stage's optimum (time scale ``s_prev``) and passes the dense check, as
     ``(trajectory, margins, res)``; else None. Not a converged optimum, but a valid plan (every
@@ -168,7 +168,7 @@ def _best_iterate(pr, best, s_prev: float, T0: float, res: dict, stats: dict):
     traj, margins = _checked(pr, P, T0 / s, tau_wp, cy)
     if traj is None or not margins_ok(margins, pr.opts.check_tol):
         return None
-    stats["allocation"] = f"free (free stage: {res['status']}, best feasible iterate)"
+    stats["allocation"] = f"free ({name} stage: {res['status']}, best feasible iterate)"
     return traj, margins, dict(res, x=x, tau_wp=tau_wp)
 
 
@@ -201,7 +201,7 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
     gram_cache = {}
     refinement = recentres = restarts = 0
     restart_s = 0.0
-    best_free = None                 # the free stages' best nearly feasible iterate
+    best_it = None             # this stage's best nearly feasible iterate (free, polish)
     pr, warm = prob, False
     prev = None                  # (solver, result, why) to warm-start the next solve from
     stats["allocation"] = "fixed"
@@ -224,7 +224,7 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
         polish = name == "polish"
         res = solve_nlp(sv, inp, progress, POLISH_MAX_ITER if polish else None,
                         POLISH_MAX_VIOLATION if polish else None,
-                        RESTART_FEASIBLE if name == "free" else None)
+                        None if name == "fixed" else RESTART_FEASIBLE)
         stats["iterations"] += res["iterations"]
         stats["solve_time_s"] += res["solve_time_s"]
         stats["refinements"] = refinement
@@ -240,9 +240,8 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
             x_r = res["x"] if res.get("best_x") is None else res["best_x"]
             P_r, cy_r, s_r = split_x(pr.structure, x_r)
             tau_r = np.concatenate([[0.0], split_passage(pr.structure, x_r), [1.0]])
-            if name == "free" and res.get("best_x") is not None and (
-                    best_free is None or s_r > best_free[2]):
-                best_free = (P_r, cy_r, s_r, tau_r, x_r)
+            if res.get("best_x") is not None and (best_it is None or s_r > best_it[2]):
+                best_it = (P_r, cy_r, s_r, tau_r, x_r)
             if (name == "free" and restarts < FREE_RESTARTS
                     and _restartable(x_r, s_r, tau_r, max(done[-1][1][2], restart_s))):
                 # Ipopt ran out of iterations on the way to a shorter plan: start the same
@@ -257,7 +256,7 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
                 restart_s = s_r          # a further restart must start from a shorter plan
                 pr = pr.with_passage(windows(pr.knots, pr.structure.degree, tau_wp))
                 continue
-            out = _best_iterate(pr, best_free, done[-1][1][2], T0, res, stats)
+            out = _best_iterate(pr, name, best_it, done[-1][1][2], T0, res, stats)
             if out is not None:
                 return out
             # this stage failed: go on from the last successful one's optimum (no later stage)
@@ -276,6 +275,7 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
         elif k + 1 < len(stages):
             done.append((pr, (P, cy, s, tau_wp), res, k, sv))
             k += 1
+            best_it = None
             prev = (sv, res, "stage")
             stats["allocation"] = _label(stages[k])
             if stages[k][1] and not pr.structure.passage:

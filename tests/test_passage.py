@@ -250,6 +250,27 @@ def test_failed_free_stage_hands_on_its_best_feasible_iterate(monkeypatch, zigza
     assert min(res.stats["dense_check_margins"].values()) >= -PlanOptions().check_tol
 
 
+def test_failed_polish_hands_on_its_best_feasible_iterate(monkeypatch, zigzag_plans):
+    """The same for the polish (reported out of iterations at its optimum): its best nearly
+    feasible iterate is shorter than the free stage's optimum, so it is the plan."""
+    real = solve_mod.solve_nlp
+
+    def failing(sv, inp, progress=None, *limits):
+        res = real(sv, inp, progress, *limits)
+        if limits and limits[0] == solve_mod.POLISH_MAX_ITER:
+            res["status"] = "Maximum_Iterations_Exceeded"
+        return res
+
+    monkeypatch.setattr(solve_mod, "solve_nlp", failing)
+    m, _, polished = zigzag_plans
+    res = plan(m, PlanOptions())
+    assert res.stats["allocation"] == ("free (polish stage: Maximum_Iterations_Exceeded, "
+                                       "best feasible iterate)")
+    # the free stage alone: 2.6812 s (measured); the polish's optimum 2.6503 s
+    assert res.duration == pytest.approx(polished.duration, rel=1e-3)
+    assert _met_at_times(res) < WAYPOINT_TOL
+
+
 def test_free_stage_out_of_iterations_restarts_from_its_last_iterate(monkeypatch, zigzag_plans):
     """A free stage stopped by its iteration budget while already shorter than the fixed
     allocation is solved again from where it stopped (``planner.refine.FREE_RESTARTS``)
