@@ -138,9 +138,14 @@ def _stages(free: bool, fixed_s: bool) -> list:
 
 
 #: How many times a free stage that ended without converging (Ipopt's iteration budget) is
-#: started again from its last iterate when that iterate is already shorter than the
-#: previous stage's optimum (:func:`_restartable`).
-FREE_RESTARTS = 2
+#: started again from its best nearly feasible iterate (else its last one) when that is
+#: already shorter than the previous stage's optimum (:func:`_restartable`). Measured on
+#: seeded random missions (benchmarks/ensemble_ab.py, docs/mintime.md "Random missions"):
+#: one restart converged on 5 of 9 failed free stages at 8 and 16 waypoints. With 2 the
+#: second never ran there (a failed restart's best iterate was its own start); restarting
+#: from the last iterate instead converged 2 times of 3 in an earlier variant, at 250 more
+#: iterations each (up to 0.6 s each at 16 waypoints).
+FREE_RESTARTS = 1
 #: A free stage remembers its iterate of least objective among those violating no
 #: (normalised) row by more than this; a restart starts there (:func:`planner.nlp.solve_nlp`).
 RESTART_FEASIBLE = 1e-3
