@@ -152,9 +152,10 @@ RESTART_FEASIBLE = 1e-3
 
 
 def _restartable(x, s: float, tau_wp, s_prev: float) -> bool:
-    """Whether a failed free stage's last iterate (time scale ``s``, allocation ``tau_wp``)
-    is worth a restart: finite, strictly ordered passage times, and a duration at least
-    0.1 % shorter than the previous stage's optimum (time scale ``s_prev``)."""
+    """Whether a failed free stage's restart point ``x`` (its best nearly feasible iterate,
+    else its last; time scale ``s``, allocation ``tau_wp``) is worth a restart: finite,
+    strictly ordered passage times, and a duration at least 0.1 % shorter than the
+    previous stage's optimum (time scale ``s_prev``)."""
     return bool(np.all(np.isfinite(x)) and np.all(np.diff(tau_wp) > 0)
                 and s > s_prev * (1.0 + 1e-3))
 
@@ -166,7 +167,7 @@ def _best_iterate(pr, name: str, best, s_prev: float, T0: float, res: dict, stat
     ``(trajectory, margins, res)``; else None. Not a converged optimum, but a valid plan (every
     limit holds at the dense check) that the fixed allocation's is not close to: measured on a
     random 16-waypoint mission, 13.58 s for the fixed allocation against a free iterate at
-    ~7.6 s (docs/mintime.md, "Restarting a free stage")."""
+    ~7.6 s (docs/mintime.md, "Random missions: restarting a free stage")."""
     if best is None or best[2] <= s_prev * (1.0 + 1e-3):
         return None
     P, cy, s, tau_wp, x = best

@@ -275,7 +275,7 @@ def test_free_stage_out_of_iterations_restarts_from_its_last_iterate(monkeypatch
     """A free stage stopped by its iteration budget while already shorter than the fixed
     allocation is solved again from where it stopped (``planner.refine.FREE_RESTARTS``)
     instead of handing back the fixed allocation's plan: on random 8-waypoint missions that
-    was 6.106 -> 3.986 s (docs/mintime.md, "Restarting a free stage")."""
+    was 6.106 -> 3.986 s (docs/mintime.md, "Random missions: restarting a free stage")."""
     real = solve_mod.solve_nlp
     calls = []
 
