@@ -179,16 +179,33 @@ def test_narrow_windows_are_recentred(monkeypatch, zigzag_plans):
     assert _met_at_times(res) < WAYPOINT_TOL
 
 
-def test_failed_free_stage_falls_back_to_the_fixed_allocation(monkeypatch, zigzag_plans):
+def _fail_solves(monkeypatch, when, edit=None):
+    """Make ``planner.refine.solve_nlp`` report ``Maximum_Iterations_Exceeded`` for the solves
+    where ``when(solver, limits)`` holds (after solving them for real); ``edit(res)`` changes
+    such a result further."""
     real = solve_mod.solve_nlp
 
     def failing(sv, inp, progress=None, *limits):
         res = real(sv, inp, progress, *limits)
-        if sv.structure.passage:
-            res["status"], res["best_x"] = "Maximum_Iterations_Exceeded", None
+        if when(sv, limits):
+            res["status"] = "Maximum_Iterations_Exceeded"
+            if edit is not None:
+                edit(res)
         return res
 
     monkeypatch.setattr(solve_mod, "solve_nlp", failing)
+
+
+def _free_stage(sv, limits):
+    return bool(sv.structure.passage)
+
+
+def _no_best_iterate(res):
+    res["best_x"] = None
+
+
+def test_failed_free_stage_falls_back_to_the_fixed_allocation(monkeypatch, zigzag_plans):
+    _fail_solves(monkeypatch, _free_stage, _no_best_iterate)
     m, fixed, _ = zigzag_plans
     res = plan(m, PlanOptions())
     assert res.stats["allocation"].startswith("fixed (free stage: Maximum_Iter")
@@ -202,15 +219,7 @@ def test_refinement_after_a_failed_free_stage_warm_starts_from_the_fixed_solver(
     solver (the free one has the ordering rows too). Found on a random 8-waypoint mission
     (benchmarks/ensemble_ab.py, seed 19): ``ValueError: cannot reshape array of size 1118
     into shape (225,5)`` out of ``warm_multipliers``."""
-    real = solve_mod.solve_nlp
-
-    def failing(sv, inp, progress=None, *limits):
-        res = real(sv, inp, progress, *limits)
-        if sv.structure.passage:
-            res["status"], res["best_x"] = "Maximum_Iterations_Exceeded", None
-        return res
-
-    monkeypatch.setattr(solve_mod, "solve_nlp", failing)
+    _fail_solves(monkeypatch, _free_stage, _no_best_iterate)
     monkeypatch.setattr(solve_mod, "FREE_RESTARTS", 0)
     monkeypatch.setattr(solve_mod, "WARM_START_HESSIANS", ("lbfgs", "exact"))
     m, fixed, _ = zigzag_plans
@@ -226,16 +235,11 @@ def test_failed_free_stage_hands_on_its_best_feasible_iterate(monkeypatch, zigza
     """A free stage that never converges (here: every free solve reported out of iterations,
     no restart) but passed a nearly feasible iterate shorter than the fixed allocation's
     optimum returns that iterate's plan when the dense check passes, not the fixed plan."""
-    real = solve_mod.solve_nlp
 
-    def failing(sv, inp, progress=None, *limits):
-        res = real(sv, inp, progress, *limits)
-        if sv.structure.passage:
-            res["status"] = "Maximum_Iterations_Exceeded"
-            res["x"] = np.full_like(res["x"], np.nan)      # the last iterate is useless
-        return res
+    def useless_last_iterate(res):
+        res["x"] = np.full_like(res["x"], np.nan)
 
-    monkeypatch.setattr(solve_mod, "solve_nlp", failing)
+    _fail_solves(monkeypatch, _free_stage, useless_last_iterate)
     monkeypatch.setattr(solve_mod, "FREE_RESTARTS", 0)
     m, fixed, free = zigzag_plans
     res = plan(m, PlanOptions())
@@ -253,15 +257,8 @@ def test_failed_free_stage_hands_on_its_best_feasible_iterate(monkeypatch, zigza
 def test_failed_polish_hands_on_its_best_feasible_iterate(monkeypatch, zigzag_plans):
     """The same for the polish (reported out of iterations at its optimum): its best nearly
     feasible iterate is shorter than the free stage's optimum, so it is the plan."""
-    real = solve_mod.solve_nlp
-
-    def failing(sv, inp, progress=None, *limits):
-        res = real(sv, inp, progress, *limits)
-        if limits and limits[0] == solve_mod.POLISH_MAX_ITER:
-            res["status"] = "Maximum_Iterations_Exceeded"
-        return res
-
-    monkeypatch.setattr(solve_mod, "solve_nlp", failing)
+    _fail_solves(monkeypatch, lambda sv, limits: bool(limits)
+                 and limits[0] == solve_mod.POLISH_MAX_ITER)
     m, _, polished = zigzag_plans
     res = plan(m, PlanOptions())
     assert res.stats["allocation"] == ("free (polish stage: Maximum_Iterations_Exceeded, "
@@ -271,7 +268,7 @@ def test_failed_polish_hands_on_its_best_feasible_iterate(monkeypatch, zigzag_pl
     assert _met_at_times(res) < WAYPOINT_TOL
 
 
-def test_free_stage_out_of_iterations_restarts_from_its_last_iterate(monkeypatch, zigzag_plans):
+def test_free_stage_out_of_iterations_restarts_from_where_it_stopped(monkeypatch, zigzag_plans):
     """A free stage stopped by its iteration budget while already shorter than the fixed
     allocation is solved again from where it stopped (``planner.refine.FREE_RESTARTS``)
     instead of handing back the fixed allocation's plan: on random 8-waypoint missions that
