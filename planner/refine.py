@@ -146,7 +146,16 @@ def _stages(free: bool, fixed_s: bool) -> list:
 #: from the last iterate instead converged 2 times of 3 in an earlier variant, at 250 more
 #: iterations each (up to 0.6 s each at 16 waypoints).
 FREE_RESTARTS = 1
-#: A free stage remembers its iterate of least objective among those violating no
+#: How many times the first stage (the given allocation, ``min_time``) that ended without
+#: converging is started again from its best nearly feasible iterate when that is shorter
+#: than the guess (0.1 %); without it the cascade goes on to its next strategy
+#: (:func:`planner.mintime._min_time_attempts`). Measured on a random 8-waypoint mission
+#: (``benchmarks.ensemble_ab``, seed 3): the exact-Hessian fixed stage passed a feasible
+#: iterate at 0.752 of the guess's duration (iteration 38), then wandered off to 85 times it
+#: (Restoration_Failed after 130 iterations); restarted there it converged in 46 iterations,
+#: and the plan is 3.739 s against the L-BFGS strategy's 3.848 s (980 -> 388 iterations).
+FIXED_RESTARTS = 1
+#: Every stage remembers its iterate of least objective among those violating no
 #: (normalised) row by more than this; a restart starts there (:func:`planner.nlp.solve_nlp`).
 RESTART_FEASIBLE = 1e-3
 
@@ -191,11 +200,13 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
     passage times free, warm-started from that optimum, then (``min_time``) a polish with the
     smaller smoothness weight :data:`POLISH_WEIGHT_FACTOR`. The windows are re-centred on the
     solution and the stage solved again while a passage time sits on a window edge (at most
-    :data:`MAX_RECENTRES` times). A stage that fails hands on the last successful stage's
-    optimum (``stats["allocation"]``: "free" or "fixed", with the failed stage and its status
-    after a fall-back; ``stats["allocation_stages"]``: (stage, status, iterations) of every
-    solve). The grid is refined after the last stage. ``res["tau_wp"]`` is the allocation of
-    the returned solution.
+    :data:`MAX_RECENTRES` times). A first stage that fails after passing a feasible iterate
+    shorter than the guess starts again there (:data:`FIXED_RESTARTS`), a free stage likewise
+    from its best iterate (:data:`FREE_RESTARTS`). A stage that fails hands on the last
+    successful stage's optimum (``stats["allocation"]``: "free" or "fixed", with the failed
+    stage and its status after a fall-back; ``stats["allocation_stages"]``: (stage, status,
+    iterations) of every solve). The grid is refined after the last stage. ``res["tau_wp"]``
+    is the allocation of the returned solution.
     """
     opts = prob.opts
     sps = opts.samples_per_span
@@ -205,7 +216,7 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
     k = 0                                    # the stage being solved
     done = []                      # successful stages: (pr, solution, res, k, solver)
     gram_cache = {}
-    refinement = recentres = restarts = 0
+    refinement = recentres = restarts = fixed_restarts = 0
     restart_s = 0.0
     best_it = None             # this stage's best nearly feasible iterate (free, polish)
     pr, warm = prob, False
@@ -230,7 +241,7 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
         polish = name == "polish"
         res = solve_nlp(sv, inp, progress, POLISH_MAX_ITER if polish else None,
                         POLISH_MAX_VIOLATION if polish else None,
-                        None if name == "fixed" else RESTART_FEASIBLE)
+                        RESTART_FEASIBLE)
         stats["iterations"] += res["iterations"]
         stats["solve_time_s"] += res["solve_time_s"]
         stats["refinements"] = refinement
@@ -242,6 +253,15 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
         warm = True
         if res["status"] not in SUCCESS:
             if not done:
+                x_b = res.get("best_x")
+                if (x_b is not None and not fixed_s and fixed_restarts < FIXED_RESTARTS
+                        and _restartable(x_b, split_x(pr.structure, x_b)[2], tau_wp, 1.0)):
+                    # the first stage wandered off after passing a feasible plan shorter
+                    # than the guess: start it again there, with a fresh barrier
+                    fixed_restarts += 1
+                    stats["fixed_restarts"] = fixed_restarts
+                    P, cy, s = split_x(pr.structure, x_b)
+                    continue
                 return None, _checked(pr, P, T0 / s, tau_wp, cy)[1], res
             x_r = res["x"] if res.get("best_x") is None else res["best_x"]
             P_r, cy_r, s_r = split_x(pr.structure, x_r)

@@ -303,6 +303,35 @@ def test_free_stage_out_of_iterations_restarts_from_where_it_stopped(monkeypatch
     assert res0.duration == pytest.approx(fixed.duration, rel=1e-6)
 
 
+def test_first_stage_out_of_iterations_restarts_from_its_best_iterate(monkeypatch,
+                                                                     zigzag_plans):
+    """The first stage (the given allocation) stopped after 5 iterations, already past a
+    feasible plan shorter than the guess, is solved again from that iterate
+    (``planner.refine.FIXED_RESTARTS``) instead of failing the cascade's first strategy: on a
+    random 8-waypoint mission that stage wandered off to 85 times the guess's duration and
+    the L-BFGS strategy planned 3.848 s; restarted, the exact one plans 3.739 s."""
+    real = solve_mod.solve_nlp
+    calls = []
+
+    def short_budget(sv, inp, progress=None, *limits):
+        calls.append(sv.structure.passage)
+        if len(calls) == 1:
+            return real(sv, inp, progress, 5, None, solve_mod.RESTART_FEASIBLE)
+        return real(sv, inp, progress, *limits)
+
+    monkeypatch.setattr(solve_mod, "solve_nlp", short_budget)
+    m, _, free = zigzag_plans
+    res = plan(m, PlanOptions())
+    stages = res.stats["allocation_stages"]
+    assert stages[0] == ("fixed", "Maximum_Iterations_Exceeded", 5)
+    assert stages[1][:2] == ("fixed", "Solve_Succeeded")
+    assert res.stats["fixed_restarts"] == 1
+    assert res.stats["attempts"] == ["exact/ctrl6: Solve_Succeeded"]
+    # another path to another local optimum: 2.6577 s measured, against 2.6503 s unbudgeted
+    assert res.duration == pytest.approx(free.duration, rel=0.01)
+    assert _met_at_times(res) < WAYPOINT_TOL
+
+
 @pytest.mark.parametrize("limit", ["POLISH_MAX_ITER", "POLISH_MAX_VIOLATION"])
 def test_polish_budget_stops_it_and_hands_on_the_free_stage(monkeypatch, zigzag_plans, limit):
     """The polish stops at its iteration budget or at its violation guard (here both made
