@@ -420,15 +420,26 @@ def join_x(st: Structure, P, cy, s, tau_int=None) -> np.ndarray:
     return np.concatenate(parts)
 
 
+#: Largest violation of an equality row (boundary conditions, waypoints, in the rows'
+#: normalised units: metres at the waypoints) of an iterate that is not a converged solution
+#: but may be handed on as a plan (:func:`solve_nlp` ``best_plan_x``; planner.refine). A
+#: converged solve meets them to ~1e-8; the restart points may be 1e-3 off
+#: (``planner.refine.RESTART_FEASIBLE``), which at a waypoint is a 1 mm miss.
+PLAN_EQUALITY_TOL = 1e-6
+
+
 def solve_nlp(sv: _Solver, inp: NLPInput, progress=None, budget=None, max_violation=None,
-              keep_best=None):
+              keep_best=None, infeasible_run=None):
     """Run Ipopt once; returns x, status, stats (no exceptions for solver failures).
 
     ``budget``: stop after this many iterations, ``max_violation``: when an iterate violates a
     row's bounds by more (status ``Maximum_Iterations_Exceeded`` either way, as at Ipopt's own
     ``max_iter``, which is fixed when the cached solver is built). ``keep_best``: also return
     ``best_x``, the iterate of least objective among those violating no row by more than
-    this (None when there was none).
+    this (None when there was none), and ``best_plan_x``, the same among the iterates that
+    also meet every equality row to :data:`PLAN_EQUALITY_TOL`. ``infeasible_run = (level,
+    count)``: stop when ``count`` consecutive iterates violate a row by more than ``level``
+    (also reported as ``Maximum_Iterations_Exceeded``).
     """
     p = pack_params(sv, inp)
     cb = sv.callback
@@ -437,21 +448,25 @@ def solve_nlp(sv: _Solver, inp: NLPInput, progress=None, budget=None, max_violat
         cb.lbg, cb.ubg = inp.lbg, inp.ubg
         cb.iteration = 0
         cb.calls, cb.budget, cb.budget_hit, cb.max_violation = 0, budget, False, max_violation
-        cb.keep_best, cb.best = keep_best, None
+        cb.keep_best, cb.best, cb.best_plan = keep_best, None, None
+        cb.equality_tol = PLAN_EQUALITY_TOL
+        cb.infeasible_run, cb.run = infeasible_run, 0
     t0 = time.perf_counter()
     kw = {} if inp.lam_g0 is None else {"lam_x0": inp.lam_x0, "lam_g0": inp.lam_g0}
     res = sv.solver(x0=inp.x0, p=p, lbx=inp.lbx, ubx=inp.ubx, lbg=inp.lbg, ubg=inp.ubg, **kw)
     wall = time.perf_counter() - t0
     st = sv.solver.stats()
     status = str(st.get("return_status", "unknown"))
-    best = None
+    best = best_plan = None
     if cb is not None:
-        cb.budget = cb.max_violation = cb.keep_best = None
+        cb.budget = cb.max_violation = cb.keep_best = cb.infeasible_run = None
         if cb.budget_hit and status == "User_Requested_Stop":
             status = "Maximum_Iterations_Exceeded"
         cb.target = None
         best, cb.best = (cb.best[1] if cb.best is not None else None), None
-    return {"best_x": best, "x": np.array(res["x"]).ravel(), "g": np.array(res["g"]).ravel(),
-            "lam_x": np.array(res["lam_x"]).ravel(), "lam_g": np.array(res["lam_g"]).ravel(),
+        best_plan, cb.best_plan = (cb.best_plan[1] if cb.best_plan is not None else None), None
+    return {"best_x": best, "best_plan_x": best_plan, "x": np.array(res["x"]).ravel(),
+            "g": np.array(res["g"]).ravel(), "lam_x": np.array(res["lam_x"]).ravel(),
+            "lam_g": np.array(res["lam_g"]).ravel(),
             "f": float(res["f"]), "status": status, "success": bool(st.get("success", False)),
             "iterations": int(st.get("iter_count", 0)), "solve_time_s": wall}

@@ -34,9 +34,17 @@ class ProgressCallback(StopRequest, ca.Callback):   # StopRequest: Ctrl-C (issue
         #: never; a warm-started solve that wanders off)
         self.max_violation = None
         #: remember the iterate of least objective among those that violate no row by more
-        #: than this (None: off); ``best`` is then ``(objective, x)`` or None
+        #: than this (None: off); ``best`` is then ``(objective, x)`` or None. ``best_plan``
+        #: is the same among the iterates that also meet every equality row (``lbg == ubg``:
+        #: boundary conditions, waypoints) to ``equality_tol``: a plan may be made of it
         self.keep_best = None
         self.best = None
+        self.best_plan = None
+        self.equality_tol = 0.0
+        #: stop the running solve when ``(level, count)``: ``count`` consecutive iterates
+        #: violate some row by more than ``level`` (None: never); ``run`` counts them
+        self.infeasible_run = None
+        self.run = 0
         names = ca.nlpsol_out()
         self._i_g, self._i_f, self._i_x = names.index("g"), names.index("f"), names.index("x")
         self.construct(name, {})
@@ -78,7 +86,8 @@ class ProgressCallback(StopRequest, ca.Callback):   # StopRequest: Ctrl-C (issue
                              lambda: arg[names.index("x")].full().ravel())]
 
     def _decide(self, g_values, f_value, x_values) -> int:
-        """1 to stop Ipopt (Ctrl-C, iteration budget, violation cap), else 0; calls
+        """1 to stop Ipopt (Ctrl-C, iteration budget, violation cap, infeasible run), else 0;
+        calls
         ``target(iteration, objective, inf_pr)``."""
         if StopRequest.stop_now():       # Ctrl-C (issue 14): Ipopt stops, User_Requested_Stop
             return 1
@@ -86,19 +95,31 @@ class ProgressCallback(StopRequest, ca.Callback):   # StopRequest: Ctrl-C (issue
         if self.budget is not None and self.calls > self.budget:
             self.budget_hit = True       # an iteration budget (deterministic, unlike CPU time)
             return 1
-        inf_pr = 0.0
+        inf_pr = inf_eq = 0.0
         if (self.target is not None or self.max_violation is not None
-                or self.keep_best is not None):
+                or self.keep_best is not None or self.infeasible_run is not None):
             gval = g_values()
             if self.lbg is not None and gval.size:
-                inf_pr = float(max(0.0, np.max(self.lbg - gval), np.max(gval - self.ubg)))
+                viol = np.maximum(self.lbg - gval, gval - self.ubg)
+                inf_pr = float(max(0.0, np.max(viol)))
+                eq = self.lbg == self.ubg
+                inf_eq = float(max(0.0, np.max(viol[eq]))) if eq.any() else 0.0
             if self.max_violation is not None and inf_pr > self.max_violation:
                 self.budget_hit = True
                 return 1
+            if self.infeasible_run is not None:
+                self.run = self.run + 1 if inf_pr > self.infeasible_run[0] else 0
+                if self.run >= self.infeasible_run[1]:
+                    self.budget_hit = True
+                    return 1
             if self.keep_best is not None and inf_pr <= self.keep_best:
-                f = f_value()
+                f, x = f_value(), None
                 if self.best is None or f < self.best[0]:
-                    self.best = (f, x_values())
+                    x = x_values()
+                    self.best = (f, x)
+                if inf_eq <= self.equality_tol and (self.best_plan is None
+                                                    or f < self.best_plan[0]):
+                    self.best_plan = (f, x_values() if x is None else x)
         if self.target is not None:
             it = self.iteration
             self.iteration += 1

@@ -160,6 +160,17 @@ FIXED_RESTARTS = 1
 RESTART_FEASIBLE = 1e-3
 
 
+#: A free stage's restart is given up when ``count`` consecutive iterates violate some
+#: normalised row by more than ``level`` (``(level, count)``; the best iterate is then handed
+#: on as after any failed restart). Measured on the traces of the random 8- and 16-waypoint
+#: missions (docs/mintime.md, "First-stage restart and a give-up guard"): the restarts that
+#: converged stayed above 10 for at most 48 consecutive iterations (the first free stages
+#: for at most 78); the three that did not converge stayed above it from their first
+#: iterations on, for 183-255 iterations and 20-84 s of CPU, and none of them passed an
+#: iterate shorter than its start.
+RESTART_GIVE_UP = (10.0, 80)
+
+
 def _restartable(x, s: float, tau_wp, s_prev: float) -> bool:
     """Whether a failed free stage's restart point ``x`` (its best nearly feasible iterate,
     else its last; time scale ``s``, allocation ``tau_wp``) is worth a restart: finite,
@@ -169,9 +180,16 @@ def _restartable(x, s: float, tau_wp, s_prev: float) -> bool:
                 and s > s_prev * (1.0 + 1e-3))
 
 
+def _iterate(st, x) -> tuple:
+    """``(P, cy, s, tau_wp)`` of an NLP vector ``x`` of structure ``st``."""
+    P, cy, s = split_x(st, x)
+    return P, cy, s, np.concatenate([[0.0], split_passage(st, x), [1.0]])
+
+
 def _best_iterate(pr, name: str, best, s_prev: float, T0: float, res: dict, stats: dict):
     """The plan of a failed free or polish stage's best nearly feasible iterate ``best`` (from
-    :func:`planner.nlp.solve_nlp` ``keep_best``, over its restarts) when it is shorter than
+    :func:`planner.nlp.solve_nlp` ``best_plan_x``: every equality row, waypoints included,
+    met to :data:`planner.nlp.PLAN_EQUALITY_TOL`; over its restarts) when it is shorter than
     the previous stage's optimum (time scale ``s_prev``) and passes the dense check, as
     ``(trajectory, margins, res)``; else None. Not a converged optimum, but a valid plan (every
     limit holds at the dense check) that the fixed allocation's is not close to: measured on a
@@ -241,7 +259,8 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
         polish = name == "polish"
         res = solve_nlp(sv, inp, progress, POLISH_MAX_ITER if polish else None,
                         POLISH_MAX_VIOLATION if polish else None,
-                        RESTART_FEASIBLE)
+                        RESTART_FEASIBLE,
+                        RESTART_GIVE_UP if name == "free" and restarts else None)
         stats["iterations"] += res["iterations"]
         stats["solve_time_s"] += res["solve_time_s"]
         stats["refinements"] = refinement
@@ -264,10 +283,11 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
                     continue
                 return None, _checked(pr, P, T0 / s, tau_wp, cy)[1], res
             x_r = res["x"] if res.get("best_x") is None else res["best_x"]
-            P_r, cy_r, s_r = split_x(pr.structure, x_r)
-            tau_r = np.concatenate([[0.0], split_passage(pr.structure, x_r), [1.0]])
-            if res.get("best_x") is not None and (best_it is None or s_r > best_it[2]):
-                best_it = (P_r, cy_r, s_r, tau_r, x_r)
+            P_r, cy_r, s_r, tau_r = _iterate(pr.structure, x_r)
+            x_p = res.get("best_plan_x")
+            if x_p is not None and (best_it is None or _iterate(pr.structure, x_p)[2]
+                                    > best_it[2]):
+                best_it = (*_iterate(pr.structure, x_p), x_p)
             if (name == "free" and restarts < FREE_RESTARTS
                     and _restartable(x_r, s_r, tau_r, max(done[-1][1][2], restart_s))):
                 # Ipopt ran out of iterations on the way to a shorter plan: start the same

@@ -201,7 +201,7 @@ def _free_stage(sv, limits):
 
 
 def _no_best_iterate(res):
-    res["best_x"] = None
+    res["best_x"] = res["best_plan_x"] = None
 
 
 def test_failed_free_stage_falls_back_to_the_fixed_allocation(monkeypatch, zigzag_plans):
@@ -301,6 +301,43 @@ def test_free_stage_out_of_iterations_restarts_from_where_it_stopped(monkeypatch
     res0 = plan(m, PlanOptions())
     assert res0.stats["allocation"].startswith("fixed (free stage: Maximum_Iter")
     assert res0.duration == pytest.approx(fixed.duration, rel=1e-6)
+
+
+def test_restart_that_stays_infeasible_is_given_up(monkeypatch, zigzag_plans):
+    """A free stage's restart whose iterates keep violating a row is stopped by
+    ``planner.refine.RESTART_GIVE_UP`` (here made strict: any violation above 1e-12, three
+    iterates in a row; on random missions the restarts that did not converge ran 183-255
+    such iterations, 20-84 s CPU). Its nearly feasible iterates miss a waypoint by ~1 mm, so
+    none is handed on as a plan (``planner.nlp.PLAN_EQUALITY_TOL``): the fixed allocation's
+    optimum is returned; with that tolerance at 1e-2 the 1 mm miss would have been the plan."""
+    import planner.nlp as nlp_mod
+
+    real = solve_mod.solve_nlp
+    calls = []
+
+    def short_budget(sv, inp, progress=None, *limits):
+        calls.append(sv.structure.passage)
+        if sv.structure.passage and sum(1 for c in calls if c) == 1:
+            return real(sv, inp, progress, 6)
+        return real(sv, inp, progress, *limits)
+
+    monkeypatch.setattr(solve_mod, "solve_nlp", short_budget)
+    monkeypatch.setattr(solve_mod, "RESTART_GIVE_UP", (1e-12, 3))
+    m, fixed, _ = zigzag_plans
+    res = plan(m, PlanOptions())
+    stages = res.stats["allocation_stages"]
+    assert stages[1] == ("free", "Maximum_Iterations_Exceeded", 6)
+    assert stages[2][:2] == ("free", "Maximum_Iterations_Exceeded") and stages[2][2] <= 3
+    assert res.stats["free_restarts"] == 1
+    assert res.stats["allocation"] == "fixed (free stage: Maximum_Iterations_Exceeded)"
+    assert res.duration == pytest.approx(fixed.duration, rel=1e-6)
+    assert _met_at_times(res) < WAYPOINT_TOL
+    monkeypatch.setattr(nlp_mod, "PLAN_EQUALITY_TOL", 1e-2)
+    calls.clear()
+    loose = plan(m, PlanOptions())
+    assert loose.stats["allocation"].endswith("best feasible iterate)")
+    assert loose.duration < 0.99 * fixed.duration
+    assert _met_at_times(loose) > 10 * WAYPOINT_TOL          # 0.93 mm measured
 
 
 def test_first_stage_out_of_iterations_restarts_from_its_best_iterate(monkeypatch,
