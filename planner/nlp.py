@@ -420,9 +420,10 @@ def join_x(st: Structure, P, cy, s, tau_int=None) -> np.ndarray:
     return np.concatenate(parts)
 
 
-#: Largest violation of an equality row (boundary conditions, waypoints, in the rows'
+#: Largest violation of an equality row (boundary conditions, waypoints, yaw; in the rows'
 #: normalised units: metres at the waypoints) of an iterate that is not a converged solution
-#: but may be handed on as a plan (:func:`solve_nlp` ``best_plan_x``; planner.refine). A
+#: but may be handed on as a plan (:func:`solve_nlp` ``best_plan_x``; planner.refine uses it
+#: with a joint yaw spline, and projects the load spline onto its rows otherwise). A
 #: converged solve meets them to ~1e-8; the restart points may be 1e-3 off
 #: (``planner.refine.RESTART_FEASIBLE``), which at a waypoint is a 1 mm miss.
 PLAN_EQUALITY_TOL = 1e-6

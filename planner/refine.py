@@ -188,8 +188,10 @@ def _iterate(st, x) -> tuple:
 
 def _best_iterate(pr, name: str, best, s_prev: float, T0: float, res: dict, stats: dict):
     """The plan of a failed free or polish stage's best nearly feasible iterate ``best`` (from
-    :func:`planner.nlp.solve_nlp` ``best_plan_x``: every equality row, waypoints included,
-    met to :data:`planner.nlp.PLAN_EQUALITY_TOL`; over its restarts) when it is shorter than
+    :func:`planner.nlp.solve_nlp`, over its restarts; its load control points projected onto
+    the boundary and waypoint rows, :meth:`planner.solve._Problem.project`; with a joint yaw
+    spline an iterate meeting every equality row to :data:`planner.nlp.PLAN_EQUALITY_TOL`)
+    when it is shorter than
     the previous stage's optimum (time scale ``s_prev``) and passes the dense check, as
     ``(trajectory, margins, res)``; else None. Not a converged optimum, but a valid plan (every
     limit holds at the dense check) that the fixed allocation's is not close to: measured on a
@@ -198,6 +200,8 @@ def _best_iterate(pr, name: str, best, s_prev: float, T0: float, res: dict, stat
     if best is None or best[2] <= s_prev * (1.0 + 1e-3):
         return None
     P, cy, s, tau_wp, x = best
+    if cy is None:
+        P = pr.project(P, tau_wp, T0 / s)      # the waypoints exactly, not to 1e-3
     traj, margins = _checked(pr, P, T0 / s, tau_wp, cy)
     if traj is None or not margins_ok(margins, pr.opts.check_tol):
         return None
@@ -284,7 +288,10 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
                 return None, _checked(pr, P, T0 / s, tau_wp, cy)[1], res
             x_r = res["x"] if res.get("best_x") is None else res["best_x"]
             P_r, cy_r, s_r, tau_r = _iterate(pr.structure, x_r)
-            x_p = res.get("best_plan_x")
+            # the plan candidate: with the load spline alone its waypoint and boundary rows
+            # are met exactly by a projection (_best_iterate), with a joint yaw spline the
+            # iterate must meet every equality row already (planner.nlp.PLAN_EQUALITY_TOL)
+            x_p = res.get("best_plan_x" if pr.structure.yaw else "best_x")
             if x_p is not None and (best_it is None or _iterate(pr.structure, x_p)[2]
                                     > best_it[2]):
                 best_it = (*_iterate(pr.structure, x_p), x_p)

@@ -192,6 +192,14 @@ class _Problem:
         sol = np.linalg.lstsq(K, rhs, rcond=None)[0]
         return sol[:n]
 
+    def project(self, P, tau_wp, T):
+        """The control points nearest to ``P`` (least change, all three coordinates) that meet
+        the equality rows (:meth:`equality_rows`: boundary conditions, waypoints) exactly at
+        the allocation ``tau_wp`` and duration ``T``: an NLP iterate that is not converged
+        meets them only to the solver's tolerance (planner.refine hands such iterates on)."""
+        A, b = self.equality_rows(tau_wp, T)
+        return P + np.linalg.lstsq(A, b - A @ P, rcond=None)[0]
+
     def evaluate(self, P, T, tau_wp, tau):
         traj = self.trajectory(P, T, tau_wp)
         return self.fmap.at(traj, np.asarray(tau) * T), traj

@@ -307,10 +307,11 @@ def test_restart_that_stays_infeasible_is_given_up(monkeypatch, zigzag_plans):
     """A free stage's restart whose iterates keep violating a row is stopped by
     ``planner.refine.RESTART_GIVE_UP`` (here made strict: any violation above 1e-12, three
     iterates in a row; on random missions the restarts that did not converge ran 183-255
-    such iterations, 20-84 s CPU). Its nearly feasible iterates miss a waypoint by ~1 mm, so
-    none is handed on as a plan (``planner.nlp.PLAN_EQUALITY_TOL``): the fixed allocation's
-    optimum is returned; with that tolerance at 1e-2 the 1 mm miss would have been the plan."""
-    import planner.nlp as nlp_mod
+    such iterations, 20-84 s CPU), and the stage's best nearly feasible iterate is the plan.
+    That iterate misses a waypoint by 0.93 mm (measured): its control points are projected
+    onto the waypoint and boundary rows (``planner.solve._Problem.project``), so the plan
+    passes every waypoint exactly; without the projection it would not."""
+    from planner.solve import _Problem
 
     real = solve_mod.solve_nlp
     calls = []
@@ -329,15 +330,16 @@ def test_restart_that_stays_infeasible_is_given_up(monkeypatch, zigzag_plans):
     assert stages[1] == ("free", "Maximum_Iterations_Exceeded", 6)
     assert stages[2][:2] == ("free", "Maximum_Iterations_Exceeded") and stages[2][2] <= 3
     assert res.stats["free_restarts"] == 1
-    assert res.stats["allocation"] == "fixed (free stage: Maximum_Iterations_Exceeded)"
-    assert res.duration == pytest.approx(fixed.duration, rel=1e-6)
+    assert res.stats["allocation"] == ("free (free stage: Maximum_Iterations_Exceeded, best "
+                                       "feasible iterate)")
+    assert res.duration < 0.99 * fixed.duration
     assert _met_at_times(res) < WAYPOINT_TOL
-    monkeypatch.setattr(nlp_mod, "PLAN_EQUALITY_TOL", 1e-2)
+    assert min(res.stats["dense_check_margins"].values()) >= -PlanOptions().check_tol
+    monkeypatch.setattr(_Problem, "project", lambda self, P, tau_wp, T: P)
     calls.clear()
-    loose = plan(m, PlanOptions())
-    assert loose.stats["allocation"].endswith("best feasible iterate)")
-    assert loose.duration < 0.99 * fixed.duration
-    assert _met_at_times(loose) > 10 * WAYPOINT_TOL          # 0.93 mm measured
+    raw = plan(m, PlanOptions())
+    assert raw.duration == pytest.approx(res.duration, rel=1e-9)
+    assert _met_at_times(raw) > 10 * WAYPOINT_TOL          # 0.93 mm measured
 
 
 def test_first_stage_out_of_iterations_restarts_from_its_best_iterate(monkeypatch,
