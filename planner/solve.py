@@ -105,6 +105,25 @@ def _fixed_duration(mission):
     return mission.waypoints[-1].time
 
 
+#: Derivative order whose integral of squares the projection of a handed-on iterate onto the
+#: equality rows minimises (:meth:`_Problem.project`): the highest one any limit row reads
+#: (the moment M, and with it the rotor thrusts, needs x_L^(6)).
+PROJECTION_ORDER = N_XD - 1
+
+
+def _least_integral(gram, A, b):
+    """``D`` minimising ``trace(D^T gram D)`` under ``A D = b`` (one column per coordinate),
+    by the KKT system (``gram`` normalised; a 1e-12 ridge for its null space)."""
+    G = gram / np.abs(gram).max()
+    n, m = G.shape[0], A.shape[0]
+    K = np.zeros((n + m, n + m))
+    K[:n, :n] = 2 * G + 1e-12 * np.eye(n)
+    K[:n, n:] = A.T
+    K[n:, :n] = A
+    rhs = np.vstack([np.zeros((n, b.shape[1])), b])
+    return np.linalg.lstsq(K, rhs, rcond=None)[0][:n]
+
+
 class _Problem:
     """Everything about one mission and one structure needed for guesses and bounds."""
 
@@ -182,23 +201,20 @@ class _Problem:
     def min_snap(self, tau_wp, T, gram, extra=()):
         """Unconstrained minimiser of the smoothness integral through the waypoints."""
         A, b = self.equality_rows(tau_wp, T, extra)
-        G = gram / np.abs(gram).max()
-        n, m = G.shape[0], A.shape[0]
-        K = np.zeros((n + m, n + m))
-        K[:n, :n] = 2 * G + 1e-12 * np.eye(n)
-        K[:n, n:] = A.T
-        K[n:, :n] = A
-        rhs = np.vstack([np.zeros((n, 3)), b])
-        sol = np.linalg.lstsq(K, rhs, rcond=None)[0]
-        return sol[:n]
+        return _least_integral(gram, A, b)
 
     def project(self, P, tau_wp, T):
-        """The control points nearest to ``P`` (least change, all three coordinates) that meet
-        the equality rows (:meth:`equality_rows`: boundary conditions, waypoints) exactly at
-        the allocation ``tau_wp`` and duration ``T``: an NLP iterate that is not converged
-        meets them only to the solver's tolerance (planner.refine hands such iterates on)."""
+        r"""The control points nearest to ``P`` that meet the equality rows
+        (:meth:`equality_rows`: boundary conditions, waypoints) exactly at the allocation
+        ``tau_wp`` and duration ``T``: ``P + D`` with ``D`` of least
+        :math:`\int (D^{(r)})^2`, r = :data:`PROJECTION_ORDER`, under ``A (P + D) = b``. An
+        NLP iterate that is not converged meets those rows only to ~1e-3 (planner.refine
+        hands such iterates on). Measured: the least-norm ``D`` broke the tilt or body-rate
+        limit by 0.6-1.5 % (its high derivatives); this one keeps every limit of the
+        iterates measured (docs/mintime.md, third session of 2026-12-24)."""
         A, b = self.equality_rows(tau_wp, T)
-        return P + np.linalg.lstsq(A, b - A @ P, rcond=None)[0]
+        G = derivative_gram(self.knots, self.structure.degree, PROJECTION_ORDER)
+        return P + _least_integral(G, A, b - A @ P)
 
     def evaluate(self, P, T, tau_wp, tau):
         traj = self.trajectory(P, T, tau_wp)
