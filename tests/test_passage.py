@@ -196,6 +196,22 @@ def _fail_solves(monkeypatch, when, edit=None):
     monkeypatch.setattr(solve_mod, "solve_nlp", failing)
 
 
+def _budget_first(monkeypatch, free: bool, *limits):
+    """Run the first free solve (``free``; else the first solve of all) of a plan with the
+    ``solve_nlp`` limits ``limits`` (budget, violation cap, keep_best) instead of its own;
+    returns the list of calls (clear it between plans)."""
+    real = solve_mod.solve_nlp
+    calls = []
+
+    def budgeted(sv, inp, progress=None, *own):
+        calls.append(bool(sv.structure.passage))
+        first = (calls[-1] and sum(calls) == 1) if free else len(calls) == 1
+        return real(sv, inp, progress, *(limits if first else own))
+
+    monkeypatch.setattr(solve_mod, "solve_nlp", budgeted)
+    return calls
+
+
 def _free_stage(sv, limits):
     return bool(sv.structure.passage)
 
@@ -273,16 +289,7 @@ def test_free_stage_out_of_iterations_restarts_from_where_it_stopped(monkeypatch
     allocation is solved again from where it stopped (``planner.refine.FREE_RESTARTS``)
     instead of handing back the fixed allocation's plan: on random 8-waypoint missions that
     was 6.106 -> 3.986 s (docs/mintime.md, "Random missions: restarting a free stage")."""
-    real = solve_mod.solve_nlp
-    calls = []
-
-    def short_budget(sv, inp, progress=None, *limits):
-        calls.append(sv.structure.passage)
-        if sv.structure.passage and sum(1 for c in calls if c) == 1:
-            return real(sv, inp, progress, 6)        # the first free solve: 6 iterations
-        return real(sv, inp, progress, *limits)
-
-    monkeypatch.setattr(solve_mod, "solve_nlp", short_budget)
+    calls = _budget_first(monkeypatch, True, 6)       # the first free solve: 6 iterations
     m, fixed, free = zigzag_plans
     res = plan(m, PlanOptions())
     stages = res.stats["allocation_stages"]
@@ -313,16 +320,7 @@ def test_restart_that_stays_infeasible_is_given_up(monkeypatch, zigzag_plans):
     passes every waypoint exactly; without the projection it would not."""
     from planner.solve import _Problem
 
-    real = solve_mod.solve_nlp
-    calls = []
-
-    def short_budget(sv, inp, progress=None, *limits):
-        calls.append(sv.structure.passage)
-        if sv.structure.passage and sum(1 for c in calls if c) == 1:
-            return real(sv, inp, progress, 6)
-        return real(sv, inp, progress, *limits)
-
-    monkeypatch.setattr(solve_mod, "solve_nlp", short_budget)
+    calls = _budget_first(monkeypatch, True, 6)
     monkeypatch.setattr(solve_mod, "RESTART_GIVE_UP", (1e-12, 3))
     m, fixed, _ = zigzag_plans
     res = plan(m, PlanOptions())
@@ -349,16 +347,7 @@ def test_first_stage_out_of_iterations_restarts_from_its_best_iterate(monkeypatc
     (``planner.refine.FIXED_RESTARTS``) instead of failing the cascade's first strategy: on a
     random 8-waypoint mission that stage wandered off to 85 times the guess's duration and
     the L-BFGS strategy planned 3.848 s; restarted, the exact one plans 3.739 s."""
-    real = solve_mod.solve_nlp
-    calls = []
-
-    def short_budget(sv, inp, progress=None, *limits):
-        calls.append(sv.structure.passage)
-        if len(calls) == 1:
-            return real(sv, inp, progress, 5, None, solve_mod.RESTART_FEASIBLE)
-        return real(sv, inp, progress, *limits)
-
-    monkeypatch.setattr(solve_mod, "solve_nlp", short_budget)
+    _budget_first(monkeypatch, False, 5, None, solve_mod.RESTART_FEASIBLE)
     m, _, free = zigzag_plans
     res = plan(m, PlanOptions())
     stages = res.stats["allocation_stages"]
