@@ -87,8 +87,7 @@ class ProgressCallback(StopRequest, ca.Callback):   # StopRequest: Ctrl-C (issue
 
     def _decide(self, g_values, f_value, x_values) -> int:
         """1 to stop Ipopt (Ctrl-C, iteration budget, violation cap, infeasible run), else 0;
-        calls
-        ``target(iteration, objective, inf_pr)``."""
+        calls ``target(iteration, objective, inf_pr)``."""
         if StopRequest.stop_now():       # Ctrl-C (issue 14): Ipopt stops, User_Requested_Stop
             return 1
         self.calls += 1

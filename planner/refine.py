@@ -163,7 +163,7 @@ RESTART_FEASIBLE = 1e-3
 #: A free stage's restart is given up when ``count`` consecutive iterates violate some
 #: normalised row by more than ``level`` (``(level, count)``; the best iterate is then handed
 #: on as after any failed restart). Measured on the traces of the random 8- and 16-waypoint
-#: missions (docs/mintime.md, "First-stage restart and a give-up guard"): the restarts that
+#: missions (docs/mintime.md, "Where the failing stages spend their time"): the restarts that
 #: converged stayed above 10 for at most 48 consecutive iterations (the first free stages
 #: for at most 78); the three that did not converge stayed above it from their first
 #: iterations on, for 183-255 iterations and 20-84 s of CPU, and none of them passed an
@@ -191,10 +191,10 @@ def _best_iterate(pr, name: str, best, s_prev: float, T0: float, res: dict, stat
     :func:`planner.nlp.solve_nlp`, over its restarts; its load control points projected onto
     the boundary and waypoint rows, :meth:`planner.solve._Problem.project`; with a joint yaw
     spline an iterate meeting every equality row to :data:`planner.nlp.PLAN_EQUALITY_TOL`)
-    when it is shorter than
-    the previous stage's optimum (time scale ``s_prev``) and passes the dense check, as
-    ``(trajectory, margins, res)``; else None. Not a converged optimum, but a valid plan (every
-    limit holds at the dense check) that the fixed allocation's is not close to: measured on a
+    when it is shorter than the previous stage's optimum (time scale ``s_prev``) and passes
+    the dense check, as ``(trajectory, margins, res)``; else None. Not a converged optimum,
+    but a valid plan (every limit holds at the dense check, every waypoint is met) that the
+    fixed allocation's is not close to: measured on a
     random 16-waypoint mission, 13.58 s for the fixed allocation against a free iterate at
     ~7.6 s (docs/mintime.md, "Random missions: restarting a free stage")."""
     if best is None or best[2] <= s_prev * (1.0 + 1e-3):
