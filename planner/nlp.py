@@ -445,13 +445,8 @@ def solve_nlp(sv: _Solver, inp: NLPInput, progress=None, budget=None, max_violat
     p = pack_params(sv, inp)
     cb = sv.callback
     if cb is not None:
-        cb.target = progress
-        cb.lbg, cb.ubg = inp.lbg, inp.ubg
-        cb.iteration = 0
-        cb.calls, cb.budget, cb.budget_hit, cb.max_violation = 0, budget, False, max_violation
-        cb.keep_best, cb.best, cb.best_plan = keep_best, None, None
-        cb.equality_tol = PLAN_EQUALITY_TOL
-        cb.infeasible_run, cb.run = infeasible_run, 0
+        cb.arm(progress, inp.lbg, inp.ubg, budget, max_violation, keep_best,
+               PLAN_EQUALITY_TOL, infeasible_run)
     t0 = time.perf_counter()
     kw = {} if inp.lam_g0 is None else {"lam_x0": inp.lam_x0, "lam_g0": inp.lam_g0}
     res = sv.solver(x0=inp.x0, p=p, lbx=inp.lbx, ubx=inp.ubx, lbg=inp.lbg, ubg=inp.ubg, **kw)
@@ -460,12 +455,9 @@ def solve_nlp(sv: _Solver, inp: NLPInput, progress=None, budget=None, max_violat
     status = str(st.get("return_status", "unknown"))
     best = best_plan = None
     if cb is not None:
-        cb.budget = cb.max_violation = cb.keep_best = cb.infeasible_run = None
-        if cb.budget_hit and status == "User_Requested_Stop":
+        stopped, best, best_plan = cb.disarm()
+        if stopped and status == "User_Requested_Stop":
             status = "Maximum_Iterations_Exceeded"
-        cb.target = None
-        best, cb.best = (cb.best[1] if cb.best is not None else None), None
-        best_plan, cb.best_plan = (cb.best_plan[1] if cb.best_plan is not None else None), None
     return {"best_x": best, "best_plan_x": best_plan, "x": np.array(res["x"]).ravel(),
             "g": np.array(res["g"]).ravel(), "lam_x": np.array(res["lam_x"]).ravel(),
             "lam_g": np.array(res["lam_g"]).ravel(),

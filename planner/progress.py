@@ -45,9 +45,30 @@ class ProgressCallback(StopRequest, ca.Callback):   # StopRequest: Ctrl-C (issue
         #: violate some row by more than ``level`` (None: never); ``run`` counts them
         self.infeasible_run = None
         self.run = 0
+        self._eq = None                  # the equality rows' mask (lbg == ubg), per solve
         names = ca.nlpsol_out()
         self._i_g, self._i_f, self._i_x = names.index("g"), names.index("f"), names.index("x")
         self.construct(name, {})
+
+    def arm(self, target, lbg, ubg, budget=None, max_violation=None, keep_best=None,
+            equality_tol=0.0, infeasible_run=None):
+        """Set the guards and records of the next solve (attributes above) and reset the
+        counters."""
+        self.target, self.lbg, self.ubg = target, lbg, ubg
+        self._eq = None if lbg is None else np.asarray(lbg) == np.asarray(ubg)
+        self.iteration = self.calls = self.run = 0
+        self.budget, self.budget_hit, self.max_violation = budget, False, max_violation
+        self.keep_best, self.best, self.best_plan = keep_best, None, None
+        self.equality_tol, self.infeasible_run = equality_tol, infeasible_run
+
+    def disarm(self) -> tuple:
+        """End the solve's guards: ``(stopped by a guard, best x or None, best plan x or
+        None)``."""
+        out = (self.budget_hit, None if self.best is None else self.best[1],
+               None if self.best_plan is None else self.best_plan[1])
+        self.target = self.budget = self.max_violation = self.keep_best = None
+        self.infeasible_run = self.best = self.best_plan = None
+        return out
 
     def get_n_in(self):
         return ca.nlpsol_n_out()
@@ -101,8 +122,9 @@ class ProgressCallback(StopRequest, ca.Callback):   # StopRequest: Ctrl-C (issue
             if self.lbg is not None and gval.size:
                 viol = np.maximum(self.lbg - gval, gval - self.ubg)
                 inf_pr = float(max(0.0, np.max(viol)))
-                eq = self.lbg == self.ubg
-                inf_eq = float(max(0.0, np.max(viol[eq]))) if eq.any() else 0.0
+                eq = self._eq
+                inf_eq = float(max(0.0, np.max(viol[eq]))) if eq is not None and eq.any() \
+                    else 0.0
             if self.max_violation is not None and inf_pr > self.max_violation:
                 self.budget_hit = True
                 return 1

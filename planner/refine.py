@@ -277,13 +277,14 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
         if res["status"] not in SUCCESS:
             if not done:
                 x_b = res.get("best_x")
-                if (x_b is not None and not fixed_s and fixed_restarts < FIXED_RESTARTS
-                        and _restartable(x_b, split_x(pr.structure, x_b)[2], tau_wp, 1.0)):
+                b = None if x_b is None else split_x(pr.structure, x_b)
+                if (b is not None and not fixed_s and fixed_restarts < FIXED_RESTARTS
+                        and _restartable(x_b, b[2], tau_wp, 1.0)):
                     # the first stage wandered off after passing a feasible plan shorter
                     # than the guess: start it again there, with a fresh barrier
                     fixed_restarts += 1
                     stats["fixed_restarts"] = fixed_restarts
-                    P, cy, s = split_x(pr.structure, x_b)
+                    P, cy, s = b
                     continue
                 return None, _checked(pr, P, T0 / s, tau_wp, cy)[1], res
             x_r = res["x"] if res.get("best_x") is None else res["best_x"]
@@ -292,9 +293,9 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
             # are met exactly by a projection (_best_iterate), with a joint yaw spline the
             # iterate must meet every equality row already (planner.nlp.PLAN_EQUALITY_TOL)
             x_p = res.get("best_plan_x" if pr.structure.yaw else "best_x")
-            if x_p is not None and (best_it is None or _iterate(pr.structure, x_p)[2]
-                                    > best_it[2]):
-                best_it = (*_iterate(pr.structure, x_p), x_p)
+            cand = None if x_p is None else (*_iterate(pr.structure, x_p), x_p)
+            if cand is not None and (best_it is None or cand[2] > best_it[2]):
+                best_it = cand
             if (name == "free" and restarts < FREE_RESTARTS
                     and _restartable(x_r, s_r, tau_r, max(done[-1][1][2], restart_s))):
                 # Ipopt ran out of iterations on the way to a shorter plan: start the same

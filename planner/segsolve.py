@@ -210,10 +210,10 @@ def _solve_level(prob, st, T0, P0, weights, progress, stats, s_box=(1e-2, 1e2),
         lbx = np.concatenate([np.full(3 * st.n_tot, -np.inf), np.full(st.S, s_box[0])])
         ubx = np.concatenate([np.full(3 * st.n_tot, np.inf), np.full(st.S, s_box[1])])
         cb = sv.callback
-        cb.target, cb.lbg, cb.ubg, cb.iteration = progress, lbg, ubg, 0
+        cb.arm(progress, lbg, ubg)
         t0 = time.perf_counter()
         r = sv.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-        cb.target = None
+        cb.disarm()
         ist = sv.solver.stats()
         res = {"x": np.array(r["x"]).ravel(), "g": np.array(r["g"]).ravel(),
                "f": float(r["f"]), "status": str(ist.get("return_status", "unknown")),

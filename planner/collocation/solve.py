@@ -63,7 +63,7 @@ def _nlp_solver(nlp: _NLP, opts: CollocationOptions, spent: float, progress,
     cb = None
     if progress is not None:
         cb = ProgressCallback(nlp.w.numel(), nlp.g.numel(), name="collocation_progress")
-        cb.target, cb.lbg, cb.ubg = progress, nlp.lbg, nlp.ubg
+        cb.arm(progress, nlp.lbg, nlp.ubg)
         nlp_opts["iteration_callback"] = cb
         nlp_opts["iteration_callback_ignore_errors"] = True
     solver = ipopt_solver("collocation", {"x": nlp.w, "f": nlp.J, "g": nlp.g}, nlp_opts)
