@@ -20,7 +20,7 @@ from dynamics.flatness import params_vector
 from .boundary import END_ORDERS, end_values
 from .constraints import dense_check
 from .limits import row_parameters
-from .nlp import NLPInput, get_solver, join_x, solve_nlp, split_passage, split_x
+from .nlp import PLAN_EQUALITY_TOL, NLPInput, get_solver, join_x, solve_nlp, split_passage, split_x
 from .passage import MIN_SEGMENT_FRACTION, at_window_edge, window_bounds, windows
 from .spline import basis_matrix, yaw_profile
 from .yaw_joint import yaw_bounds, yaw_guess
@@ -188,9 +188,9 @@ def _iterate(st, x) -> tuple:
 
 def _best_iterate(pr, name: str, best, s_prev: float, T0: float, res: dict, stats: dict):
     """The plan of a failed free or polish stage's best nearly feasible iterate ``best`` (from
-    :func:`planner.nlp.solve_nlp`, over its restarts; its load control points projected onto
-    the boundary and waypoint rows, :meth:`planner.solve._Problem.project`; with a joint yaw
-    spline an iterate meeting every equality row to :data:`planner.nlp.PLAN_EQUALITY_TOL`)
+    :func:`planner.nlp.solve_nlp`, over its restarts; :func:`_checked` projects its load
+    control points onto the boundary and waypoint rows; with a joint yaw spline an iterate
+    meeting every equality row to :data:`planner.nlp.PLAN_EQUALITY_TOL`)
     when it is shorter than the previous stage's optimum (time scale ``s_prev``) and passes
     the dense check, as ``(trajectory, margins, res)``; else None. Not a converged optimum,
     but a valid plan (every limit holds at the dense check, every waypoint is met) that the
@@ -200,9 +200,7 @@ def _best_iterate(pr, name: str, best, s_prev: float, T0: float, res: dict, stat
     if best is None or best[2] <= s_prev * (1.0 + 1e-3):
         return None
     P, cy, s, tau_wp, x = best
-    if cy is None:
-        P = pr.project(P, tau_wp, T0 / s)      # the waypoints exactly, not to 1e-3
-    traj, margins = _checked(pr, P, T0 / s, tau_wp, cy)
+    traj, margins = _checked(pr, P, T0 / s, tau_wp, cy)    # projected onto the waypoints
     if traj is None or not margins_ok(margins, pr.opts.check_tol):
         return None
     stats["allocation"] = f"free ({name} stage: {res['status']}, best feasible iterate)"
@@ -389,9 +387,24 @@ def warm_multipliers(sv0, sv1, res0) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _checked(pr, P, T, tau_wp, cy):
-    """``(trajectory, dense-check margins)`` of a solution (``None`` when it is not finite)."""
+    """``(trajectory, dense-check margins)`` of a solution (``None`` when it is not finite).
+
+    The boundary and waypoint rows hold to :data:`planner.nlp.PLAN_EQUALITY_TOL` in every
+    plan, whatever Ipopt's status: a solve that ends "Solved_To_Acceptable_Level" meets them
+    only to Ipopt's ``acceptable_constr_viol_tol`` (1e-2), a handed-on iterate
+    (:func:`_best_iterate`) to :data:`RESTART_FEASIBLE`. With the load spline alone such a
+    solution is projected onto those rows first (:meth:`planner.solve._Problem.project`),
+    then checked; with a joint yaw spline (not projected) an unmet row fails the check as the
+    margin ``"equality_rows"`` (``1 - residual / PLAN_EQUALITY_TOL``)."""
     try:
+        r = pr.equality_residual(P, tau_wp, T)
+        if r > PLAN_EQUALITY_TOL and cy is None:
+            P = pr.project(P, tau_wp, T)
+            r = pr.equality_residual(P, tau_wp, T)
         traj = pr.trajectory(P, T, tau_wp, cy)
-        return traj, _dense_check(pr, traj)
-    except (ValueError, InvalidInputError):
+        margins = _dense_check(pr, traj)
+    except (ValueError, InvalidInputError, np.linalg.LinAlgError):
         return None, {"nonfinite": (-math.inf, 0.0)}
+    if not r <= PLAN_EQUALITY_TOL:                           # (also NaN)
+        margins["equality_rows"] = (1.0 - r / PLAN_EQUALITY_TOL, 0.0)
+    return traj, margins

@@ -26,7 +26,10 @@ class PlanResult(PlanResultBase):
     stats : dict
         ``iterations``, ``solve_time_s``, ``setup_time_s`` (building the NLP; 0 when cached),
         ``total_time_s``, ``objective``, ``refinements``, ``dense_check_margins``
-        (worst relative margin of every constraint, >= -check_tol); free-duration
+        (worst relative margin of every constraint, >= -check_tol), ``waypoint_miss_m``
+        (largest distance of the load from a waypoint at its passage time, m; the boundary
+        and waypoint rows hold to ``planner.nlp.PLAN_EQUALITY_TOL`` whatever the
+        status); free-duration
         ``min_time`` adds ``strategy`` (``"exact/ctrlN"`` or ``"lbfgs/ctrlN"``: Hessian and
         control points per segment of the returned plan) and ``attempts`` (each strategy
         tried with its Ipopt status).

@@ -47,6 +47,13 @@ __all__ = ["plan"]
 
 # ------------------------------------------------------------------ mission data ---------
 
+def _waypoint_miss(traj, tau_wp, pos) -> float:
+    """Largest distance (m) of the plan's load from a waypoint (start and goal included) at
+    its passage time (``stats["waypoint_miss_m"]``)."""
+    xd, _ = traj.flat_derivatives(np.asarray(tau_wp, dtype=float) * traj.duration)
+    return float(np.max(np.abs(xd[:, :, 0] - pos)))
+
+
 def _waypoint_arrays(mission):
     wps = mission.waypoints
     if len(wps) < 2:
@@ -215,6 +222,13 @@ class _Problem:
         A, b = self.equality_rows(tau_wp, T)
         G = derivative_gram(self.knots, self.structure.degree, PROJECTION_ORDER)
         return P + _least_integral(G, A, b - A @ P)
+
+    def equality_residual(self, P, tau_wp, T) -> float:
+        """Largest residual of the equality rows (:meth:`equality_rows`, unit-norm rows: the
+        boundary conditions in normalised time and the waypoint positions, m) of the load
+        control points ``P`` at the allocation ``tau_wp`` and duration ``T``."""
+        A, b = self.equality_rows(tau_wp, T)
+        return float(np.max(np.abs(A @ P - b)))
 
     def evaluate(self, P, T, tau_wp, tau):
         traj = self.trajectory(P, T, tau_wp)
@@ -389,6 +403,7 @@ def plan(mission, options: PlanOptions | None = None, *, progress=None) -> PlanR
     stats["smoothness_integral"] = float(T ** (1 - 2 * r) * np.sum(P * (G @ P)))
     stats["objective"] = (float(T) if mode == "min_time" else stats["smoothness_integral"])
     stats["dense_check_margins"] = {k: v[0] for k, v in margins.items()}
+    stats["waypoint_miss_m"] = _waypoint_miss(traj, tau_wp, pos)
     stats["total_time_s"] = time.perf_counter() - t_start
     return PlanResult(success=True, status=res["status"],
                       message=f"{mode} plan of {traj.duration:.4g} s "

@@ -317,7 +317,8 @@ def test_restart_that_stays_infeasible_is_given_up(monkeypatch, zigzag_plans):
     such iterations, 20-84 s CPU), and the stage's best nearly feasible iterate is the plan.
     That iterate misses a waypoint by 0.93 mm (measured): its control points are projected
     onto the waypoint and boundary rows (``planner.solve._Problem.project``), so the plan
-    passes every waypoint exactly; without the projection it would not."""
+    passes every waypoint exactly; without the projection the equality check
+    (``planner.refine._checked``) rejects the iterate, and without both the plan misses."""
     from planner.solve import _Problem
 
     calls = _budget_first(monkeypatch, True, 6)
@@ -335,9 +336,49 @@ def test_restart_that_stays_infeasible_is_given_up(monkeypatch, zigzag_plans):
     assert min(res.stats["dense_check_margins"].values()) >= -PlanOptions().check_tol
     monkeypatch.setattr(_Problem, "project", lambda self, P, tau_wp, T: P)
     calls.clear()
+    kept = plan(m, PlanOptions())
+    assert "best feasible iterate" not in kept.stats["allocation"]
+    assert _met_at_times(kept) < WAYPOINT_TOL
+    monkeypatch.setattr(solve_mod, "PLAN_EQUALITY_TOL", np.inf)
+    calls.clear()
     raw = plan(m, PlanOptions())
     assert raw.duration == pytest.approx(res.duration, rel=1e-9)
     assert _met_at_times(raw) > 10 * WAYPOINT_TOL          # 0.93 mm measured
+
+
+def test_acceptable_level_solutions_are_put_through_their_waypoints(monkeypatch,
+                                                                    zigzag_plans):
+    """A solve that ends "Solved_To_Acceptable_Level" meets the waypoint and boundary rows
+    only to Ipopt's ``acceptable_constr_viol_tol`` (1e-2). Here every solve's solution is
+    shifted by 0.2 mm (a translation: no limit row changes) and reported so: the plan still
+    passes every waypoint (``planner.refine._checked`` projects it back onto its rows), and
+    with that check off it would miss them by the shift."""
+    from planner.nlp import join_x, split_passage, split_x
+
+    real = solve_mod.solve_nlp
+    shift = 2e-4
+
+    def acceptable(sv, inp, *a, **k):
+        res = real(sv, inp, *a, **k)
+        if res["status"] == "Solve_Succeeded":
+            st = sv.structure
+            P, cy, s = split_x(st, res["x"])
+            res = dict(res, status="Solved_To_Acceptable_Level",
+                       x=join_x(st, P + shift, cy, s, split_passage(st, res["x"])))
+        return res
+
+    monkeypatch.setattr(solve_mod, "solve_nlp", acceptable)
+    m, _, free = zigzag_plans
+    res = plan(m, PlanOptions())
+    assert res.status == "Solved_To_Acceptable_Level"
+    assert res.duration == pytest.approx(free.duration, rel=1e-3)
+    assert _met_at_times(res) < WAYPOINT_TOL
+    assert res.stats["waypoint_miss_m"] < WAYPOINT_TOL
+    assert min(res.stats["dense_check_margins"].values()) >= -PlanOptions().check_tol
+    monkeypatch.setattr(solve_mod, "PLAN_EQUALITY_TOL", np.inf)
+    raw = plan(m, PlanOptions())
+    assert _met_at_times(raw) == pytest.approx(shift, rel=0.05)
+    assert raw.stats["waypoint_miss_m"] == pytest.approx(shift, rel=0.05)
 
 
 def test_first_stage_out_of_iterations_restarts_from_its_best_iterate(monkeypatch,
