@@ -430,7 +430,7 @@ PLAN_EQUALITY_TOL = 1e-6
 
 
 def solve_nlp(sv: _Solver, inp: NLPInput, progress=None, budget=None, max_violation=None,
-              keep_best=None, infeasible_run=None):
+              keep_best=None, infeasible_run=None, first_gain=None):
     """Run Ipopt once; returns x, status, stats (no exceptions for solver failures).
 
     ``budget``: stop after this many iterations, ``max_violation``: when an iterate violates a
@@ -439,14 +439,16 @@ def solve_nlp(sv: _Solver, inp: NLPInput, progress=None, budget=None, max_violat
     ``best_x``, the iterate of least objective among those violating no row by more than
     this (None when there was none), and ``best_plan_x``, the same among the iterates that
     also meet every equality row to :data:`PLAN_EQUALITY_TOL`. ``infeasible_run = (level,
-    count)``: stop when ``count`` consecutive iterates violate a row by more than ``level``
-    (also reported as ``Maximum_Iterations_Exceeded``).
+    count)``: stop when ``count`` consecutive iterates violate a row by more than ``level``;
+    ``first_gain = (count, rel)``: when after ``count`` iterations no iterate within
+    ``keep_best`` of every row had an objective ``rel`` (relative) below the start's (both
+    also reported as ``Maximum_Iterations_Exceeded``).
     """
     p = pack_params(sv, inp)
     cb = sv.callback
     if cb is not None:
         cb.arm(progress, inp.lbg, inp.ubg, budget, max_violation, keep_best,
-               PLAN_EQUALITY_TOL, infeasible_run)
+               PLAN_EQUALITY_TOL, infeasible_run, first_gain)
     t0 = time.perf_counter()
     kw = {} if inp.lam_g0 is None else {"lam_x0": inp.lam_x0, "lam_g0": inp.lam_g0}
     res = sv.solver(x0=inp.x0, p=p, lbx=inp.lbx, ubx=inp.ubx, lbg=inp.lbg, ubg=inp.ubg, **kw)

@@ -45,13 +45,19 @@ class ProgressCallback(StopRequest, ca.Callback):   # StopRequest: Ctrl-C (issue
         #: violate some row by more than ``level`` (None: never); ``run`` counts them
         self.infeasible_run = None
         self.run = 0
+        #: stop the running solve when ``(count, rel)``: ``count`` iterates have passed and
+        #: none of them (within ``keep_best`` of every row) had an objective ``rel`` below the
+        #: first iterate's (None: never); ``gained`` records whether one had
+        self.first_gain = None
+        self.gained = False
+        self._f_first = None
         self._eq = None                  # the equality rows' mask (lbg == ubg), per solve
         names = ca.nlpsol_out()
         self._i_g, self._i_f, self._i_x = names.index("g"), names.index("f"), names.index("x")
         self.construct(name, {})
 
     def arm(self, target, lbg, ubg, budget=None, max_violation=None, keep_best=None,
-            equality_tol=0.0, infeasible_run=None):
+            equality_tol=0.0, infeasible_run=None, first_gain=None):
         """Set the guards and records of the next solve (attributes above) and reset the
         counters."""
         self.target, self.lbg, self.ubg = target, lbg, ubg
@@ -60,6 +66,7 @@ class ProgressCallback(StopRequest, ca.Callback):   # StopRequest: Ctrl-C (issue
         self.budget, self.budget_hit, self.max_violation = budget, False, max_violation
         self.keep_best, self.best, self.best_plan = keep_best, None, None
         self.equality_tol, self.infeasible_run = equality_tol, infeasible_run
+        self.first_gain, self.gained, self._f_first = first_gain, False, None
 
     def disarm(self) -> tuple:
         """End the solve's guards: ``(stopped by a guard, best x or None, best plan x or
@@ -67,7 +74,7 @@ class ProgressCallback(StopRequest, ca.Callback):   # StopRequest: Ctrl-C (issue
         out = (self.budget_hit, None if self.best is None else self.best[1],
                None if self.best_plan is None else self.best_plan[1])
         self.target = self.budget = self.max_violation = self.keep_best = None
-        self.infeasible_run = self.best = self.best_plan = None
+        self.infeasible_run = self.best = self.best_plan = self.first_gain = None
         return out
 
     def get_n_in(self):
@@ -107,7 +114,8 @@ class ProgressCallback(StopRequest, ca.Callback):   # StopRequest: Ctrl-C (issue
                              lambda: arg[names.index("x")].full().ravel())]
 
     def _decide(self, g_values, f_value, x_values) -> int:
-        """1 to stop Ipopt (Ctrl-C, iteration budget, violation cap, infeasible run), else 0;
+        """1 to stop Ipopt (Ctrl-C, iteration budget, violation cap, infeasible run, no
+        first gain), else 0;
         calls ``target(iteration, objective, inf_pr)``."""
         if StopRequest.stop_now():       # Ctrl-C (issue 14): Ipopt stops, User_Requested_Stop
             return 1
@@ -117,7 +125,8 @@ class ProgressCallback(StopRequest, ca.Callback):   # StopRequest: Ctrl-C (issue
             return 1
         inf_pr = inf_eq = 0.0
         if (self.target is not None or self.max_violation is not None
-                or self.keep_best is not None or self.infeasible_run is not None):
+                or self.keep_best is not None or self.infeasible_run is not None
+                or self.first_gain is not None):
             gval = g_values()
             if self.lbg is not None and gval.size:
                 viol = np.maximum(self.lbg - gval, gval - self.ubg)
@@ -131,6 +140,15 @@ class ProgressCallback(StopRequest, ca.Callback):   # StopRequest: Ctrl-C (issue
             if self.infeasible_run is not None:
                 self.run = self.run + 1 if inf_pr > self.infeasible_run[0] else 0
                 if self.run >= self.infeasible_run[1]:
+                    self.budget_hit = True
+                    return 1
+            if self.first_gain is not None and not self.gained:
+                f = f_value()
+                if self._f_first is None:
+                    self._f_first = f
+                self.gained = (inf_pr <= (self.keep_best or 0.0)
+                               and f <= self._f_first * (1.0 - self.first_gain[1]))
+                if not self.gained and self.calls >= self.first_gain[0]:
                     self.budget_hit = True
                     return 1
             if self.keep_best is not None and inf_pr <= self.keep_best:

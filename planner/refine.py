@@ -120,6 +120,16 @@ POLISH_WEIGHT_FACTOR = 0.1
 #: ran into Ipopt's 250 iterations at 2.3 s CPU each before handing on the free stage's plan.
 POLISH_MAX_ITER = 150
 POLISH_MAX_VIOLATION = 10.0
+#: A polish is given up when none of its first ``count`` iterates is nearly feasible
+#: (:data:`RESTART_FEASIBLE`) with an objective ``rel`` below its start's (``(count, rel)``;
+#: the free stage's plan, or the polish's best iterate, is then handed on as after any
+#: failed polish). Measured on random 8- and 16-waypoint missions (docs/mintime.md, fourth
+#: session of 2026-12-24): the polishes that converged to a shorter plan first passed such an
+#: iterate at iterations 12-34, those that did not never did in their 150 (seeds 0 and 2:
+#: 150 iterations each, the objective up to 1.3x the start's in the barrier's first steps).
+#: Only the stage's first solve: its re-solves after a grid refinement or a re-centring
+#: start from its own optimum (measured: cut at 60, one such re-solve lost its plan, +0.8 %).
+POLISH_FIRST_GAIN = (60, 1e-3)
 
 
 def _stages(free: bool, fixed_s: bool) -> list:
@@ -239,6 +249,7 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
     refinement = recentres = restarts = fixed_restarts = 0
     restart_s = 0.0
     best_it = None             # this stage's best nearly feasible iterate (free, polish)
+    fresh = True               # the solve is the stage's first (not a refinement, re-centring)
     pr, warm = prob, False
     prev = None                  # (solver, result, why) to warm-start the next solve from
     stats["allocation"] = "fixed"
@@ -262,7 +273,9 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
         res = solve_nlp(sv, inp, progress, POLISH_MAX_ITER if polish else None,
                         POLISH_MAX_VIOLATION if polish else None,
                         RESTART_FEASIBLE,
-                        RESTART_GIVE_UP if name == "free" and restarts else None)
+                        RESTART_GIVE_UP if name == "free" and restarts else None,
+                        POLISH_FIRST_GAIN if polish and fresh else None)
+        fresh = False
         stats["iterations"] += res["iterations"]
         stats["solve_time_s"] += res["solve_time_s"]
         stats["refinements"] = refinement
@@ -327,7 +340,7 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
         elif k + 1 < len(stages):
             done.append((pr, (P, cy, s, tau_wp), res, k, sv))
             k += 1
-            best_it = None
+            best_it, fresh = None, True
             prev = (sv, res, "stage")
             stats["allocation"] = _label(stages[k])
             if stages[k][1] and not pr.structure.passage:

@@ -401,14 +401,18 @@ def test_first_stage_out_of_iterations_restarts_from_its_best_iterate(monkeypatc
     assert _met_at_times(res) < WAYPOINT_TOL
 
 
-@pytest.mark.parametrize("limit", ["POLISH_MAX_ITER", "POLISH_MAX_VIOLATION"])
-def test_polish_budget_stops_it_and_hands_on_the_free_stage(monkeypatch, zigzag_plans, limit):
-    """The polish stops at its iteration budget or at its violation guard (here both made
-    tiny) and the free stage's plan is returned: longer than the polished one (2.6503 s
-    against 2.6812 s, measured), through every waypoint."""
+@pytest.mark.parametrize("limit,value", [("POLISH_MAX_ITER", 2),
+                                         ("POLISH_MAX_VIOLATION", 1e-12),
+                                         ("POLISH_FIRST_GAIN", (2, 0.5))])
+def test_polish_budget_stops_it_and_hands_on_the_free_stage(monkeypatch, zigzag_plans, limit,
+                                                            value):
+    """The polish stops at its iteration budget, at its violation guard or when it has not
+    gained by its deadline (here all made tiny) and the free stage's plan is returned:
+    longer than the polished one (2.6503 s against 2.6812 s, measured), through every
+    waypoint."""
     m, _, polished = zigzag_plans
     assert [s[0] for s in polished.stats["allocation_stages"]] == ["fixed", "free", "polish"]
-    monkeypatch.setattr(solve_mod, limit, 2 if limit == "POLISH_MAX_ITER" else 1e-12)
+    monkeypatch.setattr(solve_mod, limit, value)
     res = plan(m, PlanOptions())
     stage, status, iters = res.stats["allocation_stages"][-1]
     assert stage == "polish" and status == "Maximum_Iterations_Exceeded" and iters <= 3
