@@ -285,3 +285,32 @@ def test_sqp_alternatives_same_nlp():
     assert abs(ip["duration_s"] - r.duration) < 1e-6 and ip["dense_check"]
     sq = run(rec, "sqp/bfgs/daqp/default")
     assert sq["status"] == "Solve_Succeeded" and abs(sq["rel_diff"]) < 1e-4 and sq["dense_check"]
+
+
+# ------------------------------------ free stage's sensitivity to its start (issue 12) ----
+
+
+def test_free_stage_sensitivity_perturbs_only_the_free_start():
+    """``eps = 0`` is the plain plan to the last bit; a perturbation reaches the free stage
+    (another path) and nothing else (the fixed stage's iterations are the same)."""
+    from benchmarks.free_stage_sensitivity import perturbed_plan
+    from planner.api import PlanOptions, plan
+
+    m = scaling_mission(4)
+    ref = plan(m, PlanOptions())
+    same = perturbed_plan(m, 0.0)
+    assert same.duration == ref.duration
+    assert same.stats["allocation_stages"] == ref.stats["allocation_stages"]
+    moved = perturbed_plan(m, 1e-3)
+    assert moved.stats["allocation_stages"][0] == ref.stats["allocation_stages"][0]
+    assert moved.stats["allocation_stages"][1:] != ref.stats["allocation_stages"][1:]
+    assert moved.stats["waypoint_miss_m"] < 1e-5
+
+
+def test_free_stage_sensitivity_bad_arguments(capsys):
+    from benchmarks.free_stage_sensitivity import main as sens_main
+
+    for argv, what in ((["--waypoints", "2"], "--waypoints"), (["--eps", "x"], "--eps")):
+        with pytest.raises(SystemExit) as e:
+            sens_main(argv)
+        assert e.value.code == 2 and what in capsys.readouterr().err
