@@ -156,6 +156,17 @@ def _stages(free: bool, fixed_s: bool) -> list:
 #: from the last iterate instead converged 2 times of 3 in an earlier variant, at 250 more
 #: iterations each (up to 0.6 s each at 16 waypoints).
 FREE_RESTARTS = 1
+#: When a free stage and its restarts all end without converging, the free stage is solved
+#: this many more times from the fixed allocation's optimum, its load control points scaled
+#: by ``1 + FREE_START_EPS`` (each start its own restarts); the plan is the shortest
+#: candidate of all of them. The stage's outcome is chaotic in its start at the rounding
+#: level (``python -m benchmarks.free_stage_sensitivity``, docs/mintime.md, fourth session
+#: of 2026-12-24): on random 8-waypoint missions a relative change of 1e-12 .. 1e-8 of that
+#: start moved the plan by 11-65 % on the missions whose free stage failed, and left the
+#: missions whose free stage converged unchanged. Measured with 1e-8 (seeds 12 and 19, the
+#: two of 20 whose free stage and restart failed): 4.504 -> 3.834 s and 4.785 -> 4.472 s.
+FREE_STARTS = 1
+FREE_START_EPS = 1e-8
 #: How many times the first stage (the given allocation, ``min_time``) that ended without
 #: converging is started again from its best nearly feasible iterate when that is shorter
 #: than the guess (0.1 %); without it the cascade goes on to its next strategy
@@ -232,7 +243,9 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
     solution and the stage solved again while a passage time sits on a window edge (at most
     :data:`MAX_RECENTRES` times). A first stage that fails after passing a feasible iterate
     shorter than the guess starts again there (:data:`FIXED_RESTARTS`), a free stage likewise
-    from its best iterate (:data:`FREE_RESTARTS`). A stage that fails hands on the last
+    from its best iterate (:data:`FREE_RESTARTS`), and once more from the nudged fixed
+    optimum when that fails too (:data:`FREE_STARTS`, ``stats["free_starts"]``: how many
+    starts). A stage that fails hands on the last
     successful stage's optimum (``stats["allocation"]``: "free" or "fixed", with the failed
     stage and its status after a fall-back; ``stats["allocation_stages"]``: (stage, status,
     iterations) of every solve). The grid is refined after the last stage. ``res["tau_wp"]``
@@ -246,7 +259,7 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
     k = 0                                    # the stage being solved
     done = []                      # successful stages: (pr, solution, res, k, solver)
     gram_cache = {}
-    refinement = recentres = restarts = fixed_restarts = 0
+    refinement = recentres = restarts = fixed_restarts = free_starts = 0
     restart_s = 0.0
     best_it = None             # this stage's best nearly feasible iterate (free, polish)
     fresh = True               # the solve is the stage's first (not a refinement, re-centring)
@@ -313,13 +326,23 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
                 # stage again from its best nearly feasible iterate (else its last one),
                 # with a fresh barrier and re-centred windows
                 restarts += 1
-                stats["free_restarts"] = restarts
+                stats["free_restarts"] = stats.get("free_restarts", 0) + 1
                 stats.setdefault("free_restart_starts", []).append(
                     (round(float(s_r / done[-1][1][2]), 4),
                      res.get("best_x") is not None))
                 P, cy, s, tau_wp = P_r, cy_r, s_r, tau_r
                 restart_s = s_r          # a further restart must start from a shorter plan
                 pr = pr.with_passage(windows(pr.knots, pr.structure.degree, tau_wp))
+                continue
+            if name == "free" and free_starts < FREE_STARTS:
+                # another draw: the same stage from the fixed optimum, nudged (FREE_STARTS);
+                # best_it keeps the candidates of every start
+                free_starts += 1
+                stats["free_starts"] = free_starts + 1
+                pr, (P, cy, s, tau_wp), _, _, _ = done[-1]
+                P = P * (1.0 + FREE_START_EPS)
+                pr = pr.with_passage(windows(pr.knots, pr.structure.degree, tau_wp))
+                restarts, restart_s = 0, 0.0
                 continue
             out = _best_iterate(pr, name, best_it, done[-1][1][2], T0, res, stats)
             if out is not None:
@@ -331,6 +354,10 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
             stats["allocation"] = f"{_label(stages[k])} ({name} stage: {failed})"
             stages = stages[:k + 1]
             pr = pr.with_samples(sps)
+        elif (name == "free" and free_starts and best_it is not None
+              and best_it[2] > s * (1.0 + 1e-3)
+              and (out := _best_iterate(pr, name, best_it, s, T0, res, stats)) is not None):
+            return out       # a later start converged, but to a longer plan than an earlier's
         elif pr.structure.passage and recentres < MAX_RECENTRES and at_window_edge(
                 pr.knots, pr.structure.degree, pr.structure.passage, tau_wp[1:-1]):
             recentres += 1

@@ -302,8 +302,10 @@ def test_free_stage_out_of_iterations_restarts_from_where_it_stopped(monkeypatch
     assert res.duration < 0.99 * fixed.duration
     assert res.duration == pytest.approx(free.duration, rel=0.01)
     assert _met_at_times(res) < WAYPOINT_TOL
-    # without the restart the same budget hands back the fixed allocation's plan
+    # without the restart (and the second start) the same budget hands back the fixed
+    # allocation's plan
     monkeypatch.setattr(solve_mod, "FREE_RESTARTS", 0)
+    monkeypatch.setattr(solve_mod, "FREE_STARTS", 0)
     calls.clear()
     res0 = plan(m, PlanOptions())
     assert res0.stats["allocation"].startswith("fixed (free stage: Maximum_Iter")
@@ -323,6 +325,7 @@ def test_restart_that_stays_infeasible_is_given_up(monkeypatch, zigzag_plans):
 
     calls = _budget_first(monkeypatch, True, 6)
     monkeypatch.setattr(solve_mod, "RESTART_GIVE_UP", (1e-12, 3))
+    monkeypatch.setattr(solve_mod, "FREE_STARTS", 0)       # no second start from the fixed
     m, fixed, _ = zigzag_plans
     res = plan(m, PlanOptions())
     stages = res.stats["allocation_stages"]
@@ -379,6 +382,41 @@ def test_acceptable_level_solutions_are_put_through_their_waypoints(monkeypatch,
     raw = plan(m, PlanOptions())
     assert _met_at_times(raw) == pytest.approx(shift, rel=0.05)
     assert raw.stats["waypoint_miss_m"] == pytest.approx(shift, rel=0.05)
+
+
+def test_failed_free_stage_and_restart_start_again_from_the_fixed_optimum(monkeypatch,
+                                                                          zigzag_plans):
+    """A free stage and its restart that both end without converging (here budgeted to 6
+    and 3 iterations) are followed by one more free stage from the fixed allocation's
+    optimum, its load control points scaled by ``1 + FREE_START_EPS``
+    (``planner.refine.FREE_STARTS``): it converges and is the plan. On random 8-waypoint
+    missions (free stage and restart failed) that was 4.504 -> 3.834 s and 4.785 -> 4.472 s.
+    """
+    from planner.nlp import split_x
+
+    real = solve_mod.solve_nlp
+    starts = []
+
+    def budgeted(sv, inp, progress=None, *own):
+        if not sv.structure.passage:
+            return real(sv, inp, progress, *own)
+        starts.append(split_x(sv.structure, inp.x0)[0])
+        budget = {1: 6, 2: 3}.get(len(starts))
+        return real(sv, inp, progress, *((budget,) if budget else own))
+
+    monkeypatch.setattr(solve_mod, "solve_nlp", budgeted)
+    m, fixed, free = zigzag_plans
+    res = plan(m, PlanOptions())
+    stages = res.stats["allocation_stages"]
+    assert [st[:2] for st in stages[1:4]] == [("free", "Maximum_Iterations_Exceeded")] * 2 + [
+        ("free", "Solve_Succeeded")]
+    assert res.stats["free_starts"] == 2 and res.stats["free_restarts"] == 1
+    np.testing.assert_allclose(starts[2], starts[0] * (1 + solve_mod.FREE_START_EPS),
+                               rtol=1e-15, atol=0)
+    assert res.stats["allocation"] == "free"
+    assert res.duration == pytest.approx(free.duration, rel=0.01)
+    assert res.duration < 0.99 * fixed.duration
+    assert _met_at_times(res) < WAYPOINT_TOL
 
 
 def test_first_stage_out_of_iterations_restarts_from_its_best_iterate(monkeypatch,
