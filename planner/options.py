@@ -147,6 +147,13 @@ class PlanOptions:
         a time, and a yaw that is constant or planned jointly); elsewhere, and with
         ``"fixed"``, the passage times are the square-root-of-distance allocation (or the
         waypoints' times). ``stats["allocation"]`` says which ran.
+    free_starts : int
+        With free passage times: how many more times a free stage whose restart failed too
+        is solved from the nudged fixed-allocation optimum, the shortest plan of all starts
+        kept (:data:`planner.refine.FREE_START_EPS`; 0..3, default 1). Its outcome is
+        chaotic in the start: measured on random missions, 8 waypoints 4.504 -> 3.834 s and
+        4.785 -> 4.472 s, 16 waypoints 11.50 -> 7.60 s and 9.09 -> 7.48 s, at up to 2-4x
+        the CPU on those missions (457 and 545 s at 16 waypoints); 0 for the faster plan.
     """
 
     sample_dt: float = 0.01
@@ -171,6 +178,7 @@ class PlanOptions:
     free_durations: int = 0
     resolution_levels: int = 0
     allocation: str = "free"
+    free_starts: int = 1
 
     def __post_init__(self) -> None:
         if self.yaw not in YAW_MODES:
@@ -188,7 +196,8 @@ class PlanOptions:
             if not math.isfinite(v):
                 raise InvalidInputError(f"option {f.name} must be finite, got {v!r}")
         for name in ("degree", "ctrl_per_segment", "samples_per_span", "max_refinements",
-                     "max_iter", "print_level", "free_durations", "resolution_levels"):
+                     "max_iter", "print_level", "free_durations", "resolution_levels",
+                     "free_starts"):
             if getattr(self, name) is None:
                 continue
             _check(float(getattr(self, name)).is_integer(),
@@ -240,6 +249,8 @@ class PlanOptions:
                f"option free_durations must be 0 or 1, got {self.free_durations}")
         _check(0 <= self.resolution_levels <= 4,
                f"option resolution_levels must be in 0..4, got {self.resolution_levels}")
+        _check(0 <= self.free_starts <= 3,
+               f"option free_starts must be in 0..3, got {self.free_starts}")
         _check(not (self.yaw == "joint" and self.free_durations),
                "option yaw = 'joint' cannot be combined with free_durations = 1 (the "
                "per-segment NLP has no yaw variables); use one of them")

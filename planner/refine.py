@@ -157,15 +157,15 @@ def _stages(free: bool, fixed_s: bool) -> list:
 #: iterations each (up to 0.6 s each at 16 waypoints).
 FREE_RESTARTS = 1
 #: When a free stage and its restarts all end without converging, the free stage is solved
-#: this many more times from the fixed allocation's optimum, its load control points scaled
-#: by ``1 + FREE_START_EPS`` (each start its own restarts); the plan is the shortest
-#: candidate of all of them. The stage's outcome is chaotic in its start at the rounding
-#: level (``python -m benchmarks.free_stage_sensitivity``, docs/mintime.md, fourth session
-#: of 2026-12-24): on random 8-waypoint missions a relative change of 1e-12 .. 1e-8 of that
-#: start moved the plan by 11-65 % on the missions whose free stage failed, and left the
-#: missions whose free stage converged unchanged. Measured with 1e-8 (seeds 12 and 19, the
-#: two of 20 whose free stage and restart failed): 4.504 -> 3.834 s and 4.785 -> 4.472 s.
-FREE_STARTS = 1
+#: ``PlanOptions.free_starts`` more times from the fixed allocation's optimum, its load
+#: control points scaled by ``1 + k FREE_START_EPS`` at the k-th (each start its own
+#: restarts); the plan is the shortest candidate of all of them. The stage's outcome is
+#: chaotic in its start at the rounding level (``python -m
+#: benchmarks.free_stage_sensitivity``, docs/mintime.md, fourth session of 2026-12-24): on
+#: random 8-waypoint missions a relative change of 1e-12 .. 1e-8 of that start moved the
+#: plan by 11-65 % on the missions whose free stage failed, and left the missions whose free
+#: stage converged unchanged. Measured with 1e-8 (seeds 12 and 19, the two of 20 whose free
+#: stage and restart failed): 4.504 -> 3.834 s and 4.785 -> 4.472 s.
 FREE_START_EPS = 1e-8
 #: How many times the first stage (the given allocation, ``min_time``) that ended without
 #: converging is started again from its best nearly feasible iterate when that is shorter
@@ -244,8 +244,8 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
     :data:`MAX_RECENTRES` times). A first stage that fails after passing a feasible iterate
     shorter than the guess starts again there (:data:`FIXED_RESTARTS`), a free stage likewise
     from its best iterate (:data:`FREE_RESTARTS`), and once more from the nudged fixed
-    optimum when that fails too (:data:`FREE_STARTS`, ``stats["free_starts"]``: how many
-    starts). A stage that fails hands on the last
+    optimum when that fails too (``PlanOptions.free_starts``, ``stats["free_starts"]``: how
+    many starts). A stage that fails hands on the last
     successful stage's optimum (``stats["allocation"]``: "free" or "fixed", with the failed
     stage and its status after a fall-back; ``stats["allocation_stages"]``: (stage, status,
     iterations) of every solve). The grid is refined after the last stage. ``res["tau_wp"]``
@@ -334,13 +334,13 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
                 restart_s = s_r          # a further restart must start from a shorter plan
                 pr = pr.with_passage(windows(pr.knots, pr.structure.degree, tau_wp))
                 continue
-            if name == "free" and free_starts < FREE_STARTS:
-                # another draw: the same stage from the fixed optimum, nudged (FREE_STARTS);
-                # best_it keeps the candidates of every start
+            if name == "free" and free_starts < opts.free_starts:
+                # another draw: the same stage from the fixed optimum, nudged
+                # (PlanOptions.free_starts); best_it keeps the candidates of every start
                 free_starts += 1
                 stats["free_starts"] = free_starts + 1
                 pr, (P, cy, s, tau_wp), _, _, _ = done[-1]
-                P = P * (1.0 + FREE_START_EPS)
+                P = P * (1.0 + free_starts * FREE_START_EPS)
                 pr = pr.with_passage(windows(pr.knots, pr.structure.degree, tau_wp))
                 restarts, restart_s = 0, 0.0
                 continue

@@ -305,9 +305,8 @@ def test_free_stage_out_of_iterations_restarts_from_where_it_stopped(monkeypatch
     # without the restart (and the second start) the same budget hands back the fixed
     # allocation's plan
     monkeypatch.setattr(solve_mod, "FREE_RESTARTS", 0)
-    monkeypatch.setattr(solve_mod, "FREE_STARTS", 0)
     calls.clear()
-    res0 = plan(m, PlanOptions())
+    res0 = plan(m, PlanOptions(free_starts=0))
     assert res0.stats["allocation"].startswith("fixed (free stage: Maximum_Iter")
     assert res0.duration == pytest.approx(fixed.duration, rel=1e-6)
 
@@ -325,9 +324,8 @@ def test_restart_that_stays_infeasible_is_given_up(monkeypatch, zigzag_plans):
 
     calls = _budget_first(monkeypatch, True, 6)
     monkeypatch.setattr(solve_mod, "RESTART_GIVE_UP", (1e-12, 3))
-    monkeypatch.setattr(solve_mod, "FREE_STARTS", 0)       # no second start from the fixed
     m, fixed, _ = zigzag_plans
-    res = plan(m, PlanOptions())
+    res = plan(m, PlanOptions(free_starts=0))       # no second start from the fixed optimum
     stages = res.stats["allocation_stages"]
     assert stages[1] == ("free", "Maximum_Iterations_Exceeded", 6)
     assert stages[2][:2] == ("free", "Maximum_Iterations_Exceeded") and stages[2][2] <= 3
@@ -339,12 +337,12 @@ def test_restart_that_stays_infeasible_is_given_up(monkeypatch, zigzag_plans):
     assert min(res.stats["dense_check_margins"].values()) >= -PlanOptions().check_tol
     monkeypatch.setattr(_Problem, "project", lambda self, P, tau_wp, T: P)
     calls.clear()
-    kept = plan(m, PlanOptions())
+    kept = plan(m, PlanOptions(free_starts=0))
     assert "best feasible iterate" not in kept.stats["allocation"]
     assert _met_at_times(kept) < WAYPOINT_TOL
     monkeypatch.setattr(solve_mod, "PLAN_EQUALITY_TOL", np.inf)
     calls.clear()
-    raw = plan(m, PlanOptions())
+    raw = plan(m, PlanOptions(free_starts=0))
     assert raw.duration == pytest.approx(res.duration, rel=1e-9)
     assert _met_at_times(raw) > 10 * WAYPOINT_TOL          # 0.93 mm measured
 
@@ -389,7 +387,7 @@ def test_failed_free_stage_and_restart_start_again_from_the_fixed_optimum(monkey
     """A free stage and its restart that both end without converging (here budgeted to 6
     and 3 iterations) are followed by one more free stage from the fixed allocation's
     optimum, its load control points scaled by ``1 + FREE_START_EPS``
-    (``planner.refine.FREE_STARTS``): it converges and is the plan. On random 8-waypoint
+    (``PlanOptions.free_starts``): it converges and is the plan. On random 8-waypoint
     missions (free stage and restart failed) that was 4.504 -> 3.834 s and 4.785 -> 4.472 s.
     """
     from planner.nlp import split_x
@@ -417,6 +415,9 @@ def test_failed_free_stage_and_restart_start_again_from_the_fixed_optimum(monkey
     assert res.duration == pytest.approx(free.duration, rel=0.01)
     assert res.duration < 0.99 * fixed.duration
     assert _met_at_times(res) < WAYPOINT_TOL
+    starts.clear()
+    one = plan(m, PlanOptions(free_starts=0))          # the option turns it off
+    assert len(starts) == 2 and "free_starts" not in one.stats
 
 
 def test_first_stage_out_of_iterations_restarts_from_its_best_iterate(monkeypatch,

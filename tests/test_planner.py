@@ -221,6 +221,9 @@ def test_options_are_validated():
         PlanOptions(degree=5)
     with pytest.raises(InvalidInputError, match="allowed"):
         PlanOptions().replace(nope=1)
+    for bad in (4, -1, 1.5):
+        with pytest.raises(InvalidInputError, match="option free_starts must be"):
+            PlanOptions(free_starts=bad)
     with pytest.raises(InvalidInputError):
         plan("not a mission")
 
