@@ -437,10 +437,11 @@ def _checked(pr, P, T, tau_wp, cy):
     then checked; with a joint yaw spline (not projected) an unmet row fails the check as the
     margin ``"equality_rows"`` (``1 - residual / PLAN_EQUALITY_TOL``)."""
     try:
-        r = pr.equality_residual(P, tau_wp, T)
+        rows = pr.equality_rows(tau_wp, T)                  # built once per check
+        r = pr.equality_residual(P, tau_wp, T, rows)
         if r > PLAN_EQUALITY_TOL and cy is None:
-            P = pr.project(P, tau_wp, T)
-            r = pr.equality_residual(P, tau_wp, T)
+            P = pr.project(P, tau_wp, T, rows)
+            r = pr.equality_residual(P, tau_wp, T, rows)
         traj = pr.trajectory(P, T, tau_wp, cy)
         margins = _dense_check(pr, traj)
     except (ValueError, InvalidInputError, np.linalg.LinAlgError):

@@ -210,7 +210,7 @@ class _Problem:
         A, b = self.equality_rows(tau_wp, T, extra)
         return _least_integral(gram, A, b)
 
-    def project(self, P, tau_wp, T):
+    def project(self, P, tau_wp, T, rows=None):
         r"""The control points nearest to ``P`` that meet the equality rows
         (:meth:`equality_rows`: boundary conditions, waypoints) exactly at the allocation
         ``tau_wp`` and duration ``T``: ``P + D`` with ``D`` of least
@@ -218,16 +218,18 @@ class _Problem:
         NLP iterate that is not converged meets those rows only to ~1e-3 (planner.refine
         hands such iterates on). Measured: the least-norm ``D`` broke the tilt or body-rate
         limit by 0.6-1.5 % (its high derivatives); this one keeps every limit of the
-        iterates measured (docs/mintime.md, third session of 2026-12-24)."""
-        A, b = self.equality_rows(tau_wp, T)
+        iterates measured (docs/mintime.md, third session of 2026-12-24). ``rows``: the
+        ``(A, b)`` of :meth:`equality_rows` if already built."""
+        A, b = self.equality_rows(tau_wp, T) if rows is None else rows
         G = derivative_gram(self.knots, self.structure.degree, PROJECTION_ORDER)
         return P + _least_integral(G, A, b - A @ P)
 
-    def equality_residual(self, P, tau_wp, T) -> float:
+    def equality_residual(self, P, tau_wp, T, rows=None) -> float:
         """Largest residual of the equality rows (:meth:`equality_rows`, unit-norm rows: the
         boundary conditions in normalised time and the waypoint positions, m) of the load
-        control points ``P`` at the allocation ``tau_wp`` and duration ``T``."""
-        A, b = self.equality_rows(tau_wp, T)
+        control points ``P`` at the allocation ``tau_wp`` and duration ``T`` (``rows``: as in
+        :meth:`project`)."""
+        A, b = self.equality_rows(tau_wp, T) if rows is None else rows
         return float(np.max(np.abs(A @ P - b)))
 
     def evaluate(self, P, T, tau_wp, tau):

@@ -335,7 +335,7 @@ def test_restart_that_stays_infeasible_is_given_up(monkeypatch, zigzag_plans):
     assert res.duration < 0.99 * fixed.duration
     assert _met_at_times(res) < WAYPOINT_TOL
     assert min(res.stats["dense_check_margins"].values()) >= -PlanOptions().check_tol
-    monkeypatch.setattr(_Problem, "project", lambda self, P, tau_wp, T: P)
+    monkeypatch.setattr(_Problem, "project", lambda self, P, tau_wp, T, rows=None: P)
     calls.clear()
     kept = plan(m, PlanOptions(free_starts=0))
     assert "best feasible iterate" not in kept.stats["allocation"]
