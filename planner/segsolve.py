@@ -20,6 +20,7 @@ import math
 import time
 
 import numpy as np
+import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
 
@@ -28,7 +29,7 @@ from dynamics.flatness import params_vector
 
 from .boundary import END_ORDERS, end_values
 from .limits import row_parameters
-from .nlp import N_XD
+from .nlp import N_XD, PLAN_EQUALITY_TOL
 from .segnlp import SegStructure, get_seg_solver
 from .spline import basis_matrix, yaw_profile
 from .trajectory import FlatTrajectory
@@ -120,11 +121,11 @@ def _params(prob, sv, st, T0, weights, lp, T_fixed=None):
     return p
 
 
-def _project(sv, st, target, T0, lbg, ubg):
+def _project(sv, st, target, p, lbg, ubg):
     """Control points closest (least squares on 4 n_i samples per segment) to ``target(i,
-    sigma)`` that satisfy every linear row (boundary, waypoints, C^6 joins) at ``s = 1``."""
+    sigma)`` that satisfy every linear row (boundary, waypoints, C^6 joins) at ``s = 1`` (the
+    durations ``T0`` of the parameters ``p``)."""
     x1 = np.concatenate([np.zeros(3 * st.n_tot), np.ones(st.S)])
-    p = sv._p_cache
     A = sv.jac_lin(x1, p).sparse()[:, :3 * st.n_tot]
     n_lin = A.shape[0]
     lo, hi = lbg[:n_lin], ubg[:n_lin]
@@ -143,6 +144,46 @@ def _project(sv, st, target, T0, lbg, ubg):
     K = scipy.sparse.bmat([[2 * H, A.T], [A, None]], format="csc")
     sol = scipy.sparse.linalg.spsolve(K, np.concatenate([2 * F3.T @ y3, b]))
     return sol[:3 * st.n_tot].reshape(st.n_tot, 3, order="F")
+
+
+def _equality_residual(sv, st, P, s_seg, p, lbg, ubg) -> float:
+    """Largest violation of the linear equality rows (boundary, waypoints, C^6 joins; rows
+    normalised by their basis norms, so ~m at the waypoints) at ``(P, s)``."""
+    x = np.concatenate([P.reshape(-1, order="F"), s_seg])
+    g = np.asarray(sv.lin(x, p)[0]).ravel()
+    lo, hi = lbg[:g.size], ubg[:g.size]
+    eq = np.isfinite(lo) & (lo == hi)
+    return float(np.max(np.abs(g - lo)[eq], initial=0.0))
+
+
+def _on_equality_rows(sv, st, P, s_seg, p, lbg, ubg):
+    """``(P, residual)``: the solution's control points, projected onto the linear
+    equality rows at its time scales when they miss them by more than
+    :data:`planner.nlp.PLAN_EQUALITY_TOL` (a solve ending "Solved_To_Acceptable_Level" meets
+    them only to Ipopt's ``acceptable_constr_viol_tol``, 1e-2: a 1 cm waypoint miss or a
+    jump at a join), so every returned plan passes its waypoints and is C^6, as the global
+    NLP's plans (``planner.refine._checked``). The correction ``D`` has the least integral
+    of its :data:`planner.solve.PROJECTION_ORDER`-th derivative over the segments (as
+    ``planner.solve._Problem.project``: a least-squares one bends the spline near the
+    joins, its high derivatives break the limits); then the dense check decides."""
+    from .solve import PROJECTION_ORDER, _least_integral
+    from .spline import derivative_gram
+
+    r = _equality_residual(sv, st, P, s_seg, p, lbg, ubg)
+    if r > PLAN_EQUALITY_TOL:
+        x = np.concatenate([P.reshape(-1, order="F"), s_seg])
+        A = sv.jac_lin(x, p).sparse()[:, :3 * st.n_tot]
+        g = A @ x[:3 * st.n_tot]
+        lo, hi = lbg[:A.shape[0]], ubg[:A.shape[0]]
+        keep = np.nonzero(np.isfinite(lo) & (lo == hi) & (np.abs(A).sum(axis=1).A1 > 0))[0]
+        G = scipy.linalg.block_diag(*(derivative_gram(st.knots(i), st.degree,
+                                                      PROJECTION_ORDER)
+                                      for i in range(st.S)))
+        D = _least_integral(np.kron(np.eye(3), G), A[keep].toarray(),
+                            (lo[keep] - g[keep])[:, None])
+        P = P + D[:, 0].reshape(st.n_tot, 3, order="F")
+        r = _equality_residual(sv, st, P, s_seg, p, lbg, ubg)
+    return P, r
 
 
 def _solve_trust(prob, st, T0, P0, weights, progress, stats):
@@ -223,13 +264,19 @@ def _solve_level(prob, st, T0, P0, weights, progress, stats, s_box=(1e-2, 1e2),
         stats["solve_time_s"] += res["solve_time_s"]
         x = res["x"]
         P = x[:3 * st.n_tot].reshape(st.n_tot, 3, order="F")
-        res["P"] = P
-        Tseg = T0 / x[3 * st.n_tot:]
+        s_seg = x[3 * st.n_tot:]
+        Tseg = T0 / s_seg
         try:
+            P, r = _on_equality_rows(sv, st, P, s_seg, p, lbg, ubg)
+            res["P"], res["equality_residual"] = P, r
             traj = seg_trajectory(st, P, Tseg, prob.yaw)
             margins = _dense_check(prob, traj)
-        except (ValueError, InvalidInputError):
+        except (ValueError, InvalidInputError, RuntimeError):
             traj, margins = None, {"nonfinite": (-math.inf, 0.0)}
+            res["P"] = P
+        else:
+            if not r <= PLAN_EQUALITY_TOL:                       # (also NaN)
+                margins["equality_rows"] = (1.0 - r / PLAN_EQUALITY_TOL, 0.0)
         if res["status"] not in _SUCCESS:
             return None, margins, res, st
         if margins_ok(margins, opts.check_tol):
@@ -336,5 +383,4 @@ def _quad(st, Pall) -> float:
 def _fit(prob, st, target, T0):
     sv, _ = get_seg_solver(st, prob.opts.print_level, prob.opts.max_iter, prob.opts.tol)
     lbg, ubg, lp = _bounds(prob, sv, st)
-    sv._p_cache = _params(prob, sv, st, T0, (1.0, 0.0, 0.0), lp)
-    return _project(sv, st, target, T0, lbg, ubg)
+    return _project(sv, st, target, _params(prob, sv, st, T0, (1.0, 0.0, 0.0), lp), lbg, ubg)

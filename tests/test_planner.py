@@ -258,6 +258,71 @@ def test_eight_waypoints_plan_is_checked_and_deterministic(results):
     assert np.array_equal(again.trajectory.control_points, r.trajectory.control_points)
 
 
+def _join_jump(tr, times) -> float:
+    """Largest jump (relative) of x_L and its derivatives across the interior times."""
+    out = 0.0
+    for tj in times:
+        a, _ = tr.flat_derivatives([tj - 1e-9])
+        b, _ = tr.flat_derivatives([tj + 1e-9])
+        scale = np.abs(a).max(axis=(0, 1)) + 1.0
+        out = max(out, float((np.abs(a - b).max(axis=(0, 1)) / scale).max()))
+    return out
+
+
+def test_acceptable_per_segment_solutions_are_put_back_on_their_rows(monkeypatch):
+    """The per-segment NLP (``free_durations = 1``) meets its waypoint and C^6 join rows only
+    to Ipopt's ``acceptable_constr_viol_tol`` (1e-2) when it ends "Solved_To_Acceptable_Level".
+    Here every solution's middle segment is moved by 0.2 mm (a translation: no limit row
+    changes; two waypoint rows and the position rows of both joins do) and reported so: the
+    plan still passes its waypoints and is continuous at the joins
+    (``planner.segsolve._on_equality_rows``); with that check off it jumps by the shift."""
+    import dataclasses
+
+    import planner.segsolve as segsolve
+
+    real_get = segsolve.get_seg_solver
+    shift = 2e-4
+
+    class Acceptable:
+        def __init__(self, solver, st):
+            self.solver, self.st = solver, st
+
+        def __call__(self, **kw):
+            r = dict(self.solver(**kw))
+            x = np.array(r["x"]).ravel()
+            off, n = self.st.offsets, self.st.n_tot
+            P = x[:3 * n].reshape(n, 3, order="F")
+            P[off[1]:off[2]] += shift
+            x[:3 * n] = P.reshape(-1, order="F")
+            r["x"] = x
+            return r
+
+        def stats(self):
+            st = dict(self.solver.stats())
+            if st.get("return_status") == "Solve_Succeeded":
+                st["return_status"] = "Solved_To_Acceptable_Level"
+            return st
+
+    def get(st, *a, **k):
+        sv, cached = real_get(st, *a, **k)
+        return dataclasses.replace(sv, solver=Acceptable(sv.solver, st)), cached
+
+    monkeypatch.setattr(segsolve, "get_seg_solver", get)
+    m = _mission(WPS3)
+    r = plan(m, PlanOptions(free_durations=1))
+    assert r.stats["strategy"].startswith("segments")
+    assert r.status == "Solved_To_Acceptable_Level"
+    pos = np.array([w.position for w in m.waypoints])
+    xd, _ = r.trajectory.flat_derivatives(np.array(r.waypoint_times))
+    assert np.abs(xd[:, :, 0] - pos).max() < 1e-8
+    # (+-1e-9 s about a join a C^6 spline's derivatives differ by ~1e-8 of their scale)
+    assert _join_jump(r.trajectory, r.waypoint_times[1:-1]) < 1e-6
+    assert min(r.stats["dense_check_margins"].values()) >= -TOL
+    monkeypatch.setattr(segsolve, "PLAN_EQUALITY_TOL", np.inf)
+    raw = plan(m, PlanOptions(free_durations=1))
+    assert _join_jump(raw.trajectory, raw.waypoint_times[1:-1]) > 0.5 * shift / 3.0
+
+
 def test_free_segment_durations_are_checked_and_not_slower(results):
     """Per-segment time scales (PlanOptions.free_durations, planner.segsolve): the plan passes
     the dense check, is C^6 across the joins and is no slower than the one-time-scale plan."""
@@ -265,9 +330,4 @@ def test_free_segment_durations_are_checked_and_not_slower(results):
     assert r.stats["strategy"].startswith("segments")
     assert min(r.stats["dense_check_margins"].values()) >= -TOL
     assert r.duration <= results["waypoints"].duration * (1 + 1e-6)
-    tr = r.trajectory
-    for tj in r.waypoint_times[1:-1]:
-        a, _ = tr.flat_derivatives([tj - 1e-9])
-        b, _ = tr.flat_derivatives([tj + 1e-9])
-        scale = np.abs(a).max(axis=(0, 1)) + 1.0
-        assert np.all(np.abs(a - b).max(axis=(0, 1)) <= 1e-3 * scale)
+    assert _join_jump(r.trajectory, r.waypoint_times[1:-1]) <= 1e-3
