@@ -71,6 +71,21 @@ YAW_SMOOTH_WEIGHT = 1e-4
 
 # Ipopt settings: measured on this machine, MUMPS stalls at tiny steps unless
 # mumps_scaling = 0; single-threaded linear algebra is faster on 2 cores.
+#: Ipopt's ``theta_max_fact`` in the solves with free passage times (``Structure.passage``):
+#: its filter rejects every trial point whose constraint violation exceeds this times
+#: ``max(1, violation at the start)`` (Ipopt's default 1e4). Those solves start from a
+#: (nearly) feasible optimum of the previous stage, and with the default one accepted step
+#: that traded feasibility for objective (8 random waypoints, seed 12: the violation 4e-3 ->
+#: 169 at iteration 5; its restart 2e-4 -> 91 at iteration 24) sent the barrier parameter to
+#: 1e2 and the regularisation to 1e7-1e10, where every iteration cost 0.2-1.6 s and the stage
+#: ran out of iterations. Measured (``benchmarks.ensemble_ab``, docs/mintime.md, fifth session
+#: of 2026-12-24): random 16-waypoint missions seeds 0-10 all planned with a converged free
+#: stage or polish in 11-41 s CPU (main: 11-545 s, three of them over 130 s), every duration
+#: the same or shorter (seed 1 11.661 -> 7.192 s, seed 7 7.480 -> 7.024 s); 8 waypoints
+#: seeds 0-19: 2 shorter, 2 longer by 0.07 / 0.6 %, iterations mostly fewer. 1 measured
+#: close to 10 on the failing missions, with more restarts.
+PASSAGE_THETA_MAX_FACT = 10.0
+
 _IPOPT_BASE = {
     "mumps_scaling": 0,
     "nlp_scaling_method": "gradient-based",
@@ -314,6 +329,8 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
             # large regularisations), the adaptive one solves it in 42 and cuts the
             # iterations elsewhere by 10-70 %
             opts["ipopt"]["mu_strategy"] = "adaptive"
+    if st.passage:
+        opts["ipopt"]["theta_max_fact"] = PASSAGE_THETA_MAX_FACT
     if warm:
         opts["ipopt"].update(WARM_START_OPTIONS)
     if callback is not None:

@@ -8,6 +8,7 @@ from hessian_check import callback_and_ad_hessians  # tests/hessian_check.py
 
 import planner.refine as solve_mod
 from benchmarks.cases import scaling_mission
+from benchmarks.ensemble_ab import random_zigzag
 from planner.api import plan
 from planner.constraints import resolve_limits
 from planner.limits import active_rows
@@ -309,6 +310,19 @@ def test_free_stage_out_of_iterations_restarts_from_where_it_stopped(monkeypatch
     res0 = plan(m, PlanOptions(free_starts=0))
     assert res0.stats["allocation"].startswith("fixed (free stage: Maximum_Iter")
     assert res0.duration == pytest.approx(fixed.duration, rel=1e-6)
+
+
+def test_free_stage_rejects_steps_that_trade_feasibility_for_time():
+    """The free-passage solves run with Ipopt's ``theta_max_fact =
+    planner.nlp.PASSAGE_THETA_MAX_FACT``: on the random 8-waypoint mission seed 12
+    (``benchmarks.ensemble_ab.random_zigzag``) Ipopt's default 1e4 let the free stage accept
+    one step from a violation of 4e-3 to 169 (iteration 5), after which it ran out of
+    iterations and so did its restart (4.5035 s plan, 3.8343 s with the second start, 75-89
+    s CPU); with it the free stage converges on its first solve, to 3.7849 s in ~240
+    iterations (tried: with 1e4 this test fails)."""
+    r = plan(random_zigzag(8, 12), PlanOptions(free_starts=0))
+    assert r.stats["allocation_stages"][1][:2] == ("free", "Solve_Succeeded")
+    assert r.duration < 3.80
 
 
 def test_restart_that_stays_infeasible_is_given_up(monkeypatch, zigzag_plans):
