@@ -82,8 +82,9 @@ YAW_SMOOTH_WEIGHT = 1e-4
 #: of 2026-12-24): random 16-waypoint missions seeds 0-10 all planned with a converged free
 #: stage or polish in 11-41 s CPU (main: 11-545 s, three of them over 130 s), every duration
 #: the same or shorter (seed 1 11.661 -> 7.192 s, seed 7 7.480 -> 7.024 s); 8 waypoints
-#: seeds 0-19: 2 shorter, 2 longer by 0.07 / 0.6 %, iterations mostly fewer. 1 measured
-#: close to 10 on the failing missions, with more restarts.
+#: seeds 0-19: the free stage's first solve failed on 1 mission instead of 5, 3 plans
+#: shorter (-1.3 / -5.3 / -0.4 %), 2 longer (+0.6 / +0.4 %), CPU geometric mean 0.56. 1
+#: measured close to 10 on the failing missions, with more restarts.
 PASSAGE_THETA_MAX_FACT = 10.0
 
 _IPOPT_BASE = {
