@@ -69,8 +69,6 @@ N_XD = N_XL_DERIVS     # derivatives 0..6 of x_L in a jet (the flatness map's in
 #: plan longer than the held yaw's.
 YAW_SMOOTH_WEIGHT = 1e-4
 
-# Ipopt settings: measured on this machine, MUMPS stalls at tiny steps unless
-# mumps_scaling = 0; single-threaded linear algebra is faster on 2 cores.
 #: Ipopt's ``theta_max_fact`` in the solves with free passage times (``Structure.passage``):
 #: its filter rejects every trial point whose constraint violation exceeds this times
 #: ``max(1, violation at the start)`` (Ipopt's default 1e4). Those solves start from a
@@ -87,6 +85,8 @@ YAW_SMOOTH_WEIGHT = 1e-4
 #: measured close to 10 on the failing missions, with more restarts.
 PASSAGE_THETA_MAX_FACT = 10.0
 
+# Ipopt settings: measured on this machine, MUMPS stalls at tiny steps unless
+# mumps_scaling = 0; single-threaded linear algebra is faster on 2 cores.
 _IPOPT_BASE = {
     "mumps_scaling": 0,
     "nlp_scaling_method": "gradient-based",
