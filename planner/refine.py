@@ -113,12 +113,16 @@ MAX_RECENTRES = 3
 #: the free stage on, waypoints_3d with rotor rows failed and fell back to the fixed
 #: allocation (4.170 s), hence a separate stage that falls back to the free one.
 POLISH_WEIGHT_FACTOR = 0.1
-#: Iteration budget of each polish solve and the bound violation (of the NLP's normalised
-#: rows) at which it is given up. Measured: the polishes that converge take 25-86 iterations
-#: on 4-8 waypoints and violate a row by at most 0.98 on the way (zig-zag of 8); on 16
-#: zig-zag waypoints the polish wandered off (violation 1.4 at iteration 7, 231 at 13) and
-#: ran into Ipopt's 250 iterations at 2.3 s CPU each before handing on the free stage's plan.
-POLISH_MAX_ITER = 150
+#: Iteration budget of each polish solve, and the bound violation (of the NLP's normalised
+#: rows) at which a polish's re-solve (after a grid refinement or a re-centring) is given up;
+#: every polish solve also stops after :data:`RESTART_GIVE_UP`'s run of infeasible iterates.
+#: Measured before :data:`planner.nlp.PASSAGE_THETA_MAX_FACT`: on 16 zig-zag waypoints the
+#: polish wandered off (violation 1.4 at iteration 7, 231 at 13) and ran into Ipopt's 250
+#: iterations at 2.3 s CPU each. With it (fifth session of 2026-12-24, docs/mintime.md) the
+#: cap of 10 on the first solve cut polishes that then converged 0.3-1.6 % shorter in 100-171
+#: iterations (random 8 waypoints seeds 0, 2, 8, 13; 16 waypoints seeds 0, 1, 5, 6), while a
+#: refined re-solve without it ran 85 iterations at ~1.6 s each (8 waypoints seed 4).
+POLISH_MAX_ITER = 250
 POLISH_MAX_VIOLATION = 10.0
 #: A polish is given up when none of its first ``count`` iterates is nearly feasible
 #: (:data:`RESTART_FEASIBLE`) with an objective ``rel`` below its start's (``(count, rel)``;
@@ -129,7 +133,9 @@ POLISH_MAX_VIOLATION = 10.0
 #: 150 iterations each, the objective up to 1.3x the start's in the barrier's first steps).
 #: Only the stage's first solve: its re-solves after a grid refinement or a re-centring
 #: start from its own optimum (measured: cut at 60, one such re-solve lost its plan, +0.8 %).
-POLISH_FIRST_GAIN = (60, 1e-3)
+#: 60 became 150 with :data:`planner.nlp.PASSAGE_THETA_MAX_FACT`: the polishes above that
+#: converged shorter had not gained 0.1 % by iteration 60.
+POLISH_FIRST_GAIN = (150, 1e-3)
 
 
 def _stages(free: bool, fixed_s: bool) -> list:
@@ -284,9 +290,9 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
         prev = None
         polish = name == "polish"
         res = solve_nlp(sv, inp, progress, POLISH_MAX_ITER if polish else None,
-                        POLISH_MAX_VIOLATION if polish else None,
+                        POLISH_MAX_VIOLATION if polish and not fresh else None,
                         RESTART_FEASIBLE,
-                        RESTART_GIVE_UP if name == "free" and restarts else None,
+                        RESTART_GIVE_UP if (name == "free" and restarts) or polish else None,
                         POLISH_FIRST_GAIN if polish and fresh else None)
         fresh = False
         stats["iterations"] += res["iterations"]

@@ -454,13 +454,24 @@ def test_first_stage_out_of_iterations_restarts_from_its_best_iterate(monkeypatc
     assert _met_at_times(res) < WAYPOINT_TOL
 
 
+def test_polish_first_solve_is_not_stopped_by_the_violation_cap(monkeypatch, zigzag_plans):
+    """``POLISH_MAX_VIOLATION`` guards only a polish's re-solves: its first solve may pass
+    through violations above it (here made tiny) and still converge to the polished plan
+    (measured: the cap of 10 cut polishes that converged 0.3-1.6 % shorter)."""
+    m, _, polished = zigzag_plans
+    monkeypatch.setattr(solve_mod, "POLISH_MAX_VIOLATION", 1e-12)
+    res = plan(m, PlanOptions())
+    assert res.stats["allocation_stages"][-1][:2] == ("polish", "Solve_Succeeded")
+    assert res.duration == pytest.approx(polished.duration, rel=1e-9)
+
+
 @pytest.mark.parametrize("limit,value", [("POLISH_MAX_ITER", 2),
-                                         ("POLISH_MAX_VIOLATION", 1e-12),
+                                         ("RESTART_GIVE_UP", (1e-12, 2)),
                                          ("POLISH_FIRST_GAIN", (2, 0.5))])
 def test_polish_budget_stops_it_and_hands_on_the_free_stage(monkeypatch, zigzag_plans, limit,
                                                             value):
-    """The polish stops at its iteration budget, at its violation guard or when it has not
-    gained by its deadline (here all made tiny) and the free stage's plan is returned:
+    """The polish stops at its iteration budget, after a run of infeasible iterates or when
+    it has not gained by its deadline (here all made tiny) and the free stage's plan is returned:
     longer than the polished one (2.6503 s against 2.6812 s, measured), through every
     waypoint."""
     m, _, polished = zigzag_plans
