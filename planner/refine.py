@@ -171,7 +171,9 @@ FREE_RESTARTS = 1
 #: random 8-waypoint missions a relative change of 1e-12 .. 1e-8 of that start moved the
 #: plan by 11-65 % on the missions whose free stage failed, and left the missions whose free
 #: stage converged unchanged. Measured with 1e-8 (seeds 12 and 19, the two of 20 whose free
-#: stage and restart failed): 4.504 -> 3.834 s and 4.785 -> 4.472 s.
+#: stage and restart failed): 4.504 -> 3.834 s and 4.785 -> 4.472 s. (All before
+#: :data:`planner.nlp.PASSAGE_THETA_MAX_FACT`, which removed the failures behind that
+#: chaos: the spread over those eps is now <= 0.9 %, fifth session of 2026-12-24.)
 FREE_START_EPS = 1e-8
 #: How many times the first stage (the given allocation, ``min_time``) that ended without
 #: converging is started again from its best nearly feasible iterate when that is shorter

@@ -125,12 +125,7 @@ def _project(sv, st, target, p, lbg, ubg):
     """Control points closest (least squares on 4 n_i samples per segment) to ``target(i,
     sigma)`` that satisfy every linear row (boundary, waypoints, C^6 joins) at ``s = 1`` (the
     durations ``T0`` of the parameters ``p``)."""
-    x1 = np.concatenate([np.zeros(3 * st.n_tot), np.ones(st.S)])
-    A = sv.jac_lin(x1, p).sparse()[:, :3 * st.n_tot]
-    n_lin = A.shape[0]
-    lo, hi = lbg[:n_lin], ubg[:n_lin]
-    keep = np.nonzero((lo == hi) & (np.abs(A).sum(axis=1).A1 > 0))[0]
-    A, b = A[keep], lo[keep]
+    A, b = _equality_system(sv, st, np.ones(st.S), p, lbg, ubg)
     fits, rhs = [], []
     for i in range(st.S):
         sg = np.linspace(0, 1, 4 * st.seg_ctrl[i])
@@ -146,43 +141,41 @@ def _project(sv, st, target, p, lbg, ubg):
     return sol[:3 * st.n_tot].reshape(st.n_tot, 3, order="F")
 
 
-def _equality_residual(sv, st, P, s_seg, p, lbg, ubg) -> float:
-    """Largest violation of the linear equality rows (boundary, waypoints, C^6 joins; rows
-    normalised by their basis norms, so ~m at the waypoints) at ``(P, s)``."""
-    x = np.concatenate([P.reshape(-1, order="F"), s_seg])
-    g = np.asarray(sv.lin(x, p)[0]).ravel()
-    lo, hi = lbg[:g.size], ubg[:g.size]
-    eq = np.isfinite(lo) & (lo == hi)
-    return float(np.max(np.abs(g - lo)[eq], initial=0.0))
+def _equality_system(sv, st, s_seg, p, lbg, ubg):
+    """``(A, b)``, sparse ``A``: the linear equality rows (boundary, waypoints, C^6 joins;
+    normalised by their basis norms) that involve the control points, ``A vec(P) = b`` at
+    the time scales ``s_seg`` (the rows are linear in the control points there)."""
+    x = np.concatenate([np.zeros(3 * st.n_tot), s_seg])
+    A = sv.jac_lin(x, p).sparse()[:, :3 * st.n_tot]
+    lo, hi = lbg[:A.shape[0]], ubg[:A.shape[0]]
+    keep = np.nonzero(np.isfinite(lo) & (lo == hi) & (np.abs(A).sum(axis=1).A1 > 0))[0]
+    return A[keep], lo[keep]
 
 
 def _on_equality_rows(sv, st, P, s_seg, p, lbg, ubg):
     """``(P, residual)``: the solution's control points, projected onto the linear
-    equality rows at its time scales when they miss them by more than
-    :data:`planner.nlp.PLAN_EQUALITY_TOL` (a solve ending "Solved_To_Acceptable_Level" meets
-    them only to Ipopt's ``acceptable_constr_viol_tol``, 1e-2: a 1 cm waypoint miss or a
-    jump at a join), so every returned plan passes its waypoints and is C^6, as the global
-    NLP's plans (``planner.refine._checked``). The correction ``D`` has the least integral
-    of its :data:`planner.solve.PROJECTION_ORDER`-th derivative over the segments (as
+    equality rows (:func:`_equality_system`, residual ~m at the waypoints) at its time
+    scales when they miss them by more than :data:`planner.nlp.PLAN_EQUALITY_TOL` (a solve
+    ending "Solved_To_Acceptable_Level" meets them only to Ipopt's
+    ``acceptable_constr_viol_tol``, 1e-2: a 1 cm waypoint miss or a jump at a join), so every
+    returned plan passes its waypoints and is C^6, as the global NLP's plans
+    (``planner.refine._checked``). The correction ``D`` has the least integral of its
+    :data:`planner.solve.PROJECTION_ORDER`-th derivative over the segments (as
     ``planner.solve._Problem.project``: a least-squares one bends the spline near the
     joins, its high derivatives break the limits); then the dense check decides."""
     from .solve import PROJECTION_ORDER, _least_integral
     from .spline import derivative_gram
 
-    r = _equality_residual(sv, st, P, s_seg, p, lbg, ubg)
+    A, b = _equality_system(sv, st, s_seg, p, lbg, ubg)
+    r = float(np.max(np.abs(A @ P.reshape(-1, order="F") - b), initial=0.0))
     if r > PLAN_EQUALITY_TOL:
-        x = np.concatenate([P.reshape(-1, order="F"), s_seg])
-        A = sv.jac_lin(x, p).sparse()[:, :3 * st.n_tot]
-        g = A @ x[:3 * st.n_tot]
-        lo, hi = lbg[:A.shape[0]], ubg[:A.shape[0]]
-        keep = np.nonzero(np.isfinite(lo) & (lo == hi) & (np.abs(A).sum(axis=1).A1 > 0))[0]
         G = scipy.linalg.block_diag(*(derivative_gram(st.knots(i), st.degree,
                                                       PROJECTION_ORDER)
                                       for i in range(st.S)))
-        D = _least_integral(np.kron(np.eye(3), G), A[keep].toarray(),
-                            (lo[keep] - g[keep])[:, None])
+        D = _least_integral(np.kron(np.eye(3), G), A.toarray(),
+                            (b - A @ P.reshape(-1, order="F"))[:, None])
         P = P + D[:, 0].reshape(st.n_tot, 3, order="F")
-        r = _equality_residual(sv, st, P, s_seg, p, lbg, ubg)
+        r = float(np.max(np.abs(A @ P.reshape(-1, order="F") - b), initial=0.0))
     return P, r
 
 
