@@ -168,6 +168,30 @@ def test_exception_exit_codes(tmp_path, capsys, monkeypatch, mission_file, exc, 
     assert sorted(p.name for p in tmp_path.iterdir()) == ["hop.toml"]  # no partial files
 
 
+def test_input_error_while_planning_with_sigint_ignored(tmp_path, capsys, monkeypatch,
+                                                         mission_file):
+    """Started with SIGINT ignored (``nohup``, a background job), an input error raised
+    while planning (``InvalidInputError`` subclasses ValueError, e.g. a bad ``SLUNG_MALLOC``
+    when the first solver is built) is still the one-line error with exit code 3: the
+    interrupt guard around the plan used to catch it as its own ValueError ("not the main
+    thread") and failed with "generator didn't stop after throw()" (found running the suite
+    under nohup)."""
+    import signal
+
+    from dynamics.errors import InvalidInputError
+
+    monkeypatch.setattr(planner.api, "plan",
+                        _raising_plan(InvalidInputError("SLUNG_MALLOC must be one of on, off")))
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        rc, out, err = run(["plan", mission_file, "-o", tmp_path / "o.csv"], capsys)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert rc == 3
+    assert "SLUNG_MALLOC must be one of on, off" in error_line(err)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["hop.toml"]
+
+
 def test_failed_plan_keeps_earlier_pair(tmp_path, capsys, monkeypatch, mission_file):
     (tmp_path / "o.csv").write_text("earlier csv")
     (tmp_path / "o.json").write_text("earlier json")

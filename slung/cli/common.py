@@ -171,12 +171,15 @@ def exit_on_interrupt() -> Iterator[None]:
         sys.stdout.flush()
         os._exit(EXIT_INTERRUPTED)
 
+    # (no yield inside the try below: an error of the block that subclasses ValueError, e.g.
+    # InvalidInputError, would be caught there and the generator would yield twice)
     try:
-        if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
-            yield  # started with SIGINT ignored (nohup, background job): keep it so
-            return
-        previous = signal.signal(signal.SIGINT, handler)
+        # started with SIGINT ignored (nohup, background job): keep it so
+        install = signal.getsignal(signal.SIGINT) is not signal.SIG_IGN
+        previous = signal.signal(signal.SIGINT, handler) if install else None
     except ValueError:  # not the main thread: keep the default behaviour
+        install = False
+    if not install:
         yield
         return
     try:
