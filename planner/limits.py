@@ -38,8 +38,8 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["LimitEntry", "LIMITS", "active_rows", "row_parameters", "nlp_rows", "margins",
-           "enforced"]
+__all__ = ["LimitEntry", "LIMITS", "active_rows", "row_parameters", "rotor_backoff", "nlp_rows",
+           "margins", "enforced"]
 
 
 @dataclass(frozen=True)
@@ -113,7 +113,8 @@ def _tension_bounds(lim, veh, opts, size):
 
 
 def _rotor_bounds(lim, veh, opts, size):
-    b, up = opts.backoff, lim.rotor_upper
+    b = opts.backoff if opts.rotor_backoff is None else opts.rotor_backoff
+    up = lim.rotor_upper
     lo = (lim.rotor_lower + b * up) / up
     return [lo] * 4, [1.0 - b] * 4, list(lim.rotor_mixer_inverse.ravel(order="F")) + [up]
 
@@ -259,8 +260,39 @@ def nlp_rows(Q: dict, lp, p, rows: tuple[tuple[str, int], ...]) -> list:
     return out
 
 
-def row_parameters(lim, veh, opts, rows) -> tuple[list, list, np.ndarray]:
-    """``(lo, hi, lp)``: bounds of one sample's rows and their parameter vector."""
+#: Relative tightening of the rotor rows at 8 samples per knot span when
+#: ``PlanOptions.rotor_backoff`` is automatic (:func:`rotor_backoff`). The rotor thrusts
+#: (A^-1 (f, M), M from x_L^(6)) slip between samples by more than the other rows: at 8
+#: samples per span by 1.0-1.8 % of ``rotor_upper`` (random 8-waypoint missions and the
+#: examples with the rotor model), so with the general ``backoff`` (0.5 %) the dense check
+#: failed and the plan was solved again on the doubled grid (for 30-50 % of the CPU).
+#: Measured (docs/mintime.md, 2026-12-25): with 1.5 % those plans pass at 8 samples per
+#: span, 0.3 % longer or 0.1 % shorter, at 0.25-0.6x the CPU.
+ROTOR_BACKOFF_AT_8 = 0.015
+
+
+def rotor_backoff(opts, samples_per_span: int) -> float:
+    """The rotor rows' relative tightening at ``samples_per_span`` samples per knot span.
+
+    ``PlanOptions.rotor_backoff`` when set, else :data:`ROTOR_BACKOFF_AT_8` scaled by
+    ``(8 / samples_per_span)^2`` on finer grids (the slip of a smooth row between samples
+    spaced h apart is ~ h^2 |row''| / 8), never below ``PlanOptions.backoff``; coarser grids
+    keep :data:`ROTOR_BACKOFF_AT_8` (their larger slips are the dense check's and the grid
+    refinement's to catch, not a backoff's of several per cent).
+    """
+    if opts.rotor_backoff is not None:
+        return float(opts.rotor_backoff)
+    scale = min(1.0, (8.0 / samples_per_span) ** 2)
+    return max(float(opts.backoff), ROTOR_BACKOFF_AT_8 * scale)
+
+
+def row_parameters(lim, veh, opts, rows, samples_per_span=None) -> tuple[list, list, np.ndarray]:
+    """``(lo, hi, lp)``: bounds of one sample's rows and their parameter vector.
+
+    ``samples_per_span``: the sample grid's density, which sets the automatic rotor backoff
+    (:func:`rotor_backoff`); ``None`` leaves ``opts`` as given."""
+    if samples_per_span is not None and opts.rotor_backoff is None:
+        opts = opts.replace(rotor_backoff=rotor_backoff(opts, samples_per_span))
     lo, hi, lp = [], [], []
     for name, n in rows:
         a, b, c = _entry(name).bounds(lim, veh, opts, n)

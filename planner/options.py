@@ -89,6 +89,12 @@ class PlanOptions:
     rate_backoff : float
         Relative tightening of the body-rate limit at the samples, default 0.03 (the body
         rate depends on x_L^(5), which bulges more between samples).
+    rotor_backoff : float or None
+        Relative tightening of the rotor-thrust rows at the samples (of ``rotor_upper``).
+        ``None`` (default): 1.5 % at 8 or fewer samples per span, scaled by (8 / samples
+        per span)^2 on finer grids and at least ``backoff``
+        (:func:`planner.limits.rotor_backoff`: the rotor thrusts depend on x_L^(6) and slip
+        1.0-1.8 % of ``rotor_upper`` between 8 samples per span).
     tol : float
         Ipopt ``tol``, default 1e-6.
     max_iter : int
@@ -167,6 +173,7 @@ class PlanOptions:
     max_refinements: int = 3
     backoff: float = 5e-3
     rate_backoff: float = 0.03
+    rotor_backoff: Optional[float] = None
     tol: float = 1e-6
     max_iter: int = 500
     print_level: int = 0
@@ -221,6 +228,8 @@ class PlanOptions:
         _check(0 <= self.backoff < 0.05, f"option backoff must be in [0, 0.05), got {self.backoff}")
         _check(0 <= self.rate_backoff < 0.2,
                f"option rate_backoff must be in [0, 0.2), got {self.rate_backoff}")
+        _check(self.rotor_backoff is None or 0 <= self.rotor_backoff < 0.05,
+               f"option rotor_backoff must be in [0, 0.05) or None, got {self.rotor_backoff}")
         _check(0 < self.tol < 1e-2, f"option tol must be in (0, 1e-2), got {self.tol}")
         _check(1 <= self.max_iter <= 10000,
                f"option max_iter must be in 1..10000, got {self.max_iter}")

@@ -69,7 +69,7 @@ def _nlp_input(prob, sv, P, T0, tau_wp, mode, fixed_s: bool, gram, weight_factor
     if st.passage:
         lb.append(MIN_SEGMENT_FRACTION * np.diff(tau_wp))
         ub.append(np.full(nI + 1, np.inf))
-    clo, cup, lp = row_parameters(lim, veh, opts, st.rows)
+    clo, cup, lp = row_parameters(lim, veh, opts, st.rows, prob.samples_per_span)
     lb.append(np.tile(clo, N))
     ub.append(np.tile(cup, N))
     lbg, ubg = np.concatenate(lb), np.concatenate(ub)
@@ -184,6 +184,18 @@ FREE_START_EPS = 1e-8
 #: (Restoration_Failed after 130 iterations); restarted there it converged in 46 iterations,
 #: and the plan is 3.739 s against the L-BFGS strategy's 3.848 s (980 -> 388 iterations).
 FIXED_RESTARTS = 1
+#: The first stage of ``min_time`` (the given allocation) is given up after ``count``
+#: consecutive iterates that violate some normalised row by more than ``level`` (``(level,
+#: count)``); it is then restarted as above or the cascade goes on. It starts feasible (the
+#: guess). Measured (``benchmarks.ensemble_ab``, docs/mintime.md, 2026-12-25): on random
+#: 8-waypoint missions the converging first stages stayed above 3 for at most 3 iterates in
+#: a row, but for one that wandered to 9 times the guess's duration and back (42 in a row,
+#: 160 iterations); the guard cut it and its restart planned the same (10.5 -> 6.8 s CPU),
+#: as on seed 3 (above 3 from iteration 56, "Restoration_Failed" at 130: 44 -> 7 s CPU);
+#: with rotor rows seed 3 stayed above 7 from its second iterate on, at up to 4 s per
+#: iteration (the regularised KKT systems), and took > 400 s; cut, 30 s (15 s with the
+#: rotor rows' backoff of :func:`planner.limits.rotor_backoff`).
+FIXED_GIVE_UP = (3.0, 20)
 #: Every stage remembers its iterate of least objective among those violating no
 #: (normalised) row by more than this; a restart starts there (:func:`planner.nlp.solve_nlp`).
 RESTART_FEASIBLE = 1e-3
@@ -294,7 +306,8 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
         res = solve_nlp(sv, inp, progress, POLISH_MAX_ITER if polish else None,
                         POLISH_MAX_VIOLATION if polish and not fresh else None,
                         RESTART_FEASIBLE,
-                        RESTART_GIVE_UP if (name == "free" and restarts) or polish else None,
+                        RESTART_GIVE_UP if (name == "free" and restarts) or polish
+                        else FIXED_GIVE_UP if not done and not fixed_s else None,
                         POLISH_FIRST_GAIN if polish and fresh else None)
         fresh = False
         stats["iterations"] += res["iterations"]

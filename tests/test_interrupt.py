@@ -24,6 +24,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 CHILD = textwrap.dedent("""
     import dataclasses, signal, sys, time
+    # the interactive default even when the suite runs with SIGINT ignored (nohup), which
+    # the child would inherit (plan() then leaves the signal alone, as documented)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     from planner.api import plan
     from slung.io.examples import load_example
 

@@ -454,6 +454,23 @@ def test_first_stage_out_of_iterations_restarts_from_its_best_iterate(monkeypatc
     assert _met_at_times(res) < WAYPOINT_TOL
 
 
+def test_first_stage_that_stays_infeasible_is_given_up_and_restarted():
+    """Random 8-waypoint mission seed 3 (``benchmarks.ensemble_ab.random_zigzag``): the first
+    stage (the given allocation, exact Hessian) passes a feasible plan at 0.75 of the guess's
+    duration (iteration 38), then wanders off (violation 27 at iteration 57, 85 times the
+    guess's duration) and ended "Restoration_Failed" after 130 iterations and 38 s of CPU.
+    ``planner.refine.FIXED_GIVE_UP`` stops it after 20 iterates in a row above a violation of
+    3, and its restart from that plan (``FIXED_RESTARTS``) converges to the same plan
+    (3.7393 s; 6-8 s CPU in all). Tried: without the guard the first row fails (130)."""
+    r = plan(random_zigzag(8, 3), PlanOptions())
+    stages = r.stats["allocation_stages"]
+    assert stages[0][:2] == ("fixed", "Maximum_Iterations_Exceeded") and stages[0][2] < 100
+    assert stages[1][:2] == ("fixed", "Solve_Succeeded")
+    assert r.stats["fixed_restarts"] == 1
+    assert r.stats["attempts"] == ["exact/ctrl6: Solve_Succeeded"]
+    assert r.duration < 3.745
+
+
 def test_polish_first_solve_is_not_stopped_by_the_violation_cap(monkeypatch, zigzag_plans):
     """``POLISH_MAX_VIOLATION`` guards only a polish's re-solves: its first solve may pass
     through violations above it (here made tiny) and still converge to the polished plan

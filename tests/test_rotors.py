@@ -17,7 +17,10 @@ from dynamics.errors import MissionError
 from dynamics.params import VehicleParams
 from dynamics.rotors import RotorModel, allocate
 from planner.api import plan
+from planner.constraints import resolve_limits
+from planner.limits import ROTOR_BACKOFF_AT_8, active_rows, rotor_backoff, row_parameters
 from planner.options import PlanOptions
+from slung.io.examples import load_example
 from slung.io.mission_toml import mission_from_toml_string
 
 BASE = """
@@ -221,3 +224,44 @@ def test_free_durations_trust_region_phases_meet_the_rotor_rows(monkeypatch):
     assert fi.min() >= lim.rotor_lower - tol * lim.rotor_upper
     old = plan(m, PlanOptions(yaw="profile"))
     assert r.duration < old.duration
+
+
+def test_rotor_backoff_follows_the_sample_spacing():
+    """``planner.limits.rotor_backoff``: ROTOR_BACKOFF_AT_8 at 8 samples per span, 4 times
+    smaller at 16 (the slip between samples ~ h^2), never below ``backoff``; a set
+    ``PlanOptions.rotor_backoff`` wins. The NLP's rotor rows carry it (upper bound 1 - b of
+    ``rotor_upper``, lower ``rotor_lower / rotor_upper + b``); the other rows keep ``backoff``."""
+    o = PlanOptions()
+    assert rotor_backoff(o, 8) == pytest.approx(ROTOR_BACKOFF_AT_8)
+    assert rotor_backoff(o, 16) == pytest.approx(max(o.backoff, ROTOR_BACKOFF_AT_8 / 4))
+    assert rotor_backoff(o, 64) == o.backoff
+    assert rotor_backoff(o, 2) == pytest.approx(ROTOR_BACKOFF_AT_8)      # coarser: not more
+    assert rotor_backoff(o.replace(rotor_backoff=0.02), 64) == 0.02
+    m = mission()
+    lim = resolve_limits(m, o)
+    rows = active_rows(lim)
+    names = [n for n, k in rows for _ in range(k)]
+    i = names.index("rotor")
+    for sps, b in ((8, ROTOR_BACKOFF_AT_8), (None, o.backoff)):
+        lo, hi, _ = row_parameters(lim, m.vehicle, o, rows, sps)
+        assert hi[i:i + 4] == pytest.approx([1.0 - b] * 4)
+        assert lo[i:i + 4] == pytest.approx([lim.rotor_lower / lim.rotor_upper + b] * 4)
+        assert hi[names.index("thrust")] == pytest.approx(
+            lim.thrust_upper * (1 - o.backoff) / m.vehicle.hover_thrust)
+    with pytest.raises(ValueError, match="option rotor_backoff must be"):
+        PlanOptions(rotor_backoff=0.5)
+
+
+def test_multi_waypoint_rotor_plan_passes_the_dense_check_on_its_first_grid():
+    """waypoints_3d (the example's rotor model and limits, 8 samples per span): with the
+    general backoff (0.5 %) on the rotor rows their thrusts slipped ~1 % of ``rotor_upper``
+    between samples, the dense check failed and the plan was solved again on the doubled grid
+    (3.0993 s, 14.6 s CPU, 82 more iterations); with the rotor rows' own backoff
+    (``planner.limits.rotor_backoff``) it passes on the first grid (3.1072 s, 4.6 s CPU).
+    Tried: with ``rotor_backoff = 0.005`` the first assertion fails (1 refinement)."""
+    r = plan(load_example("waypoints_3d"))
+    assert r.stats["refinements"] == 0
+    margins = r.stats["dense_check_margins"]
+    assert "rotor_upper" in margins and "rotor_lower" in margins
+    assert min(margins.values()) >= -PlanOptions().check_tol
+    assert r.duration < 3.12

@@ -195,7 +195,7 @@ class _RowOptions:
     """The backoffs the limits table reads (collocation uses one for every row)."""
 
     def __init__(self, backoff: float):
-        self.backoff = self.rate_backoff = float(backoff)
+        self.backoff = self.rate_backoff = self.rotor_backoff = float(backoff)
 
 
 def _path_rows(ctx: _Context, mesh: _Mesh, v: _Variables, rows: _Rows) -> None:
