@@ -267,7 +267,8 @@ def nlp_rows(Q: dict, lp, p, rows: tuple[tuple[str, int], ...]) -> list:
 #: examples with the rotor model), so with the general ``backoff`` (0.5 %) the dense check
 #: failed and the plan was solved again on the doubled grid (for 30-50 % of the CPU).
 #: Measured (docs/mintime.md, 2026-12-25): with 1.5 % those plans pass at 8 samples per
-#: span, 0.3 % longer or 0.1 % shorter, at 0.25-0.6x the CPU.
+#: span; 20 random 8-waypoint missions with rotor rows: CPU geometric mean 0.76 (0.32-1.63x),
+#: 7 plans 0.27-0.40 % longer, 3 shorter by 0.5-3.4 % (other local optima), mean -0.11 %.
 ROTOR_BACKOFF_AT_8 = 0.015
 
 
