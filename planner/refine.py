@@ -261,8 +261,9 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
     passage times free, warm-started from that optimum, then (``min_time``) a polish with the
     smaller smoothness weight :data:`POLISH_WEIGHT_FACTOR`. The windows are re-centred on the
     solution and the stage solved again while a passage time sits on a window edge (at most
-    :data:`MAX_RECENTRES` times). A first stage that fails after passing a feasible iterate
-    shorter than the guess starts again there (:data:`FIXED_RESTARTS`), a free stage likewise
+    :data:`MAX_RECENTRES` times). A first stage that fails (or is given up after a run of
+    infeasible iterates, :data:`FIXED_GIVE_UP`) after passing a feasible iterate shorter
+    than the guess starts again there (:data:`FIXED_RESTARTS`), a free stage likewise
     from its best iterate (:data:`FREE_RESTARTS`), and once more from the nudged fixed
     optimum when that fails too (``PlanOptions.free_starts``, ``stats["free_starts"]``: how
     many starts). A stage that fails hands on the last
