@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["ResolvedLimits", "resolve_limits", "segment_distance", "check_samples",
-           "dense_check"]
+           "dense_check", "violation_times"]
 
 
 @dataclass(frozen=True)
@@ -144,6 +144,21 @@ class _FastReference:
 DENSE_CHUNK = 8192
 
 
+def _dense_margins(fmap, traj, lim: ResolvedLimits, dt: float, chunk: int):
+    """``(t, {name: (n,) margins})`` chunk by chunk on the uniform grid of step <= ``dt``."""
+    from dynamics.flatness import chunk_slices
+
+    from .limits import margins as table_margins
+
+    T = traj.duration
+    n = max(int(math.ceil(T / dt)), 2)
+    t = np.linspace(0.0, T, n + 1)
+    ref = _FastReference(traj)
+    for sl in chunk_slices(t.size, chunk):
+        S = fmap.at(ref, t[sl])
+        yield np.asarray(S["t"]), table_margins(S, lim)
+
+
 def dense_check(fmap, traj, lim: ResolvedLimits, dt: float, chunk: int = DENSE_CHUNK) -> dict:
     """:func:`check_samples` on the uniform grid of step <= ``dt`` over the whole duration.
 
@@ -151,18 +166,26 @@ def dense_check(fmap, traj, lim: ResolvedLimits, dt: float, chunk: int = DENSE_C
     1.8 million points) through the flatness map ``fmap``; margins as :func:`check_samples`,
     the worst over all chunks.
     """
-    from dynamics.flatness import chunk_slices
-
-    T = traj.duration
-    n = max(int(math.ceil(T / dt)), 2)
-    t = np.linspace(0.0, T, n + 1)
-    ref = _FastReference(traj)
     worst: dict = {}
-    for sl in chunk_slices(t.size, chunk):
-        for name, v in check_samples(fmap.at(ref, t[sl]), lim).items():
-            if name not in worst or v[0] < worst[name][0]:
-                worst[name] = v
+    for t, ms in _dense_margins(fmap, traj, lim, dt, chunk):
+        for name, m in ms.items():
+            i = int(np.argmin(m))
+            if name not in worst or m[i] < worst[name][0]:
+                worst[name] = (float(m[i]), float(t[i]))
     return worst
+
+
+def violation_times(fmap, traj, lim: ResolvedLimits, dt: float, level: float = 0.0,
+                    chunk: int = DENSE_CHUNK) -> np.ndarray:
+    """Times (s) of the dense grid of :func:`dense_check` where some margin is below
+    ``level`` (sorted; empty when none is)."""
+    out = []
+    for t, ms in _dense_margins(fmap, traj, lim, dt, chunk):
+        low = np.zeros(t.size, dtype=bool)
+        for m in ms.values():
+            low |= np.asarray(m) < level
+        out.append(t[low])
+    return np.concatenate(out) if out else np.zeros(0)
 
 
 def worst_of(margins: dict) -> dict:

@@ -38,7 +38,7 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["LimitEntry", "LIMITS", "active_rows", "row_parameters", "rotor_backoff", "nlp_rows",
+__all__ = ["LimitEntry", "LIMITS", "active_rows", "row_parameters", "nlp_rows",
            "margins", "enforced"]
 
 
@@ -260,40 +260,8 @@ def nlp_rows(Q: dict, lp, p, rows: tuple[tuple[str, int], ...]) -> list:
     return out
 
 
-#: Relative tightening of the rotor rows at 8 samples per knot span when
-#: ``PlanOptions.rotor_backoff`` is automatic (:func:`rotor_backoff`). The rotor thrusts
-#: (A^-1 (f, M), M from x_L^(6)) slip between samples by more than the other rows: at 8
-#: samples per span by 1.0-1.8 % of ``rotor_upper`` (random 8-waypoint missions and the
-#: examples with the rotor model), so with the general ``backoff`` (0.5 %) the dense check
-#: failed and the plan was solved again on the doubled grid (for 30-50 % of the CPU).
-#: Measured (docs/mintime.md, 2026-12-25): with 1.5 % those plans pass at 8 samples per
-#: span; 20 random 8-waypoint missions with rotor rows: CPU geometric mean 0.76 (0.32-1.63x),
-#: 7 plans 0.27-0.40 % longer, 3 shorter by 0.5-3.4 % (other local optima), mean -0.11 %.
-ROTOR_BACKOFF_AT_8 = 0.015
-
-
-def rotor_backoff(opts, samples_per_span: int) -> float:
-    """The rotor rows' relative tightening at ``samples_per_span`` samples per knot span.
-
-    ``PlanOptions.rotor_backoff`` when set, else :data:`ROTOR_BACKOFF_AT_8` scaled by
-    ``(8 / samples_per_span)^2`` on finer grids (the slip of a smooth row between samples
-    spaced h apart is ~ h^2 |row''| / 8), never below ``PlanOptions.backoff``; coarser grids
-    keep :data:`ROTOR_BACKOFF_AT_8` (their larger slips are the dense check's and the grid
-    refinement's to catch, not a backoff's of several per cent).
-    """
-    if opts.rotor_backoff is not None:
-        return float(opts.rotor_backoff)
-    scale = min(1.0, (8.0 / samples_per_span) ** 2)
-    return max(float(opts.backoff), ROTOR_BACKOFF_AT_8 * scale)
-
-
-def row_parameters(lim, veh, opts, rows, samples_per_span=None) -> tuple[list, list, np.ndarray]:
-    """``(lo, hi, lp)``: bounds of one sample's rows and their parameter vector.
-
-    ``samples_per_span``: the sample grid's density, which sets the automatic rotor backoff
-    (:func:`rotor_backoff`); ``None`` leaves ``opts`` as given."""
-    if samples_per_span is not None and opts.rotor_backoff is None:
-        opts = opts.replace(rotor_backoff=rotor_backoff(opts, samples_per_span))
+def row_parameters(lim, veh, opts, rows) -> tuple[list, list, np.ndarray]:
+    """``(lo, hi, lp)``: bounds of one sample's rows and their parameter vector."""
     lo, hi, lp = [], [], []
     for name, n in rows:
         a, b, c = _entry(name).bounds(lim, veh, opts, n)

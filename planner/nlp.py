@@ -47,7 +47,7 @@ from dynamics.flatness import N_PARAMS, N_XL_DERIVS
 from .boundary import N_END_ROWS, YAW_ROW_ORDERS
 from .ipopt import ipopt_solver
 from .limits import n_parameters, row_names
-from .nlp_rows import linear_rows
+from .nlp_rows import linear_part
 from .nlp_rows import sparse_dm as _sparse
 from .progress import ProgressCallback
 from .sample_functions import NLPSOL_OPTIONS
@@ -127,6 +127,9 @@ class Structure:
     #: free waypoint passage times (:mod:`planner.passage`): one span window ``(j_lo, j_hi)``
     #: per interior waypoint; ``()``: the passage times are fixed parameters
     passage: tuple = ()
+    #: samples in tau added to the uniform grid of ``n_colloc`` (a local refinement after a
+    #: failed dense check, :func:`planner.grid.refined_samples`); sorted, none on the grid
+    extra_tau: tuple = ()
 
     @property
     def i_s(self) -> int:
@@ -144,7 +147,14 @@ class Structure:
 
     @property
     def tau_colloc(self) -> np.ndarray:
-        return np.linspace(0.0, 1.0, self.n_colloc)
+        """The sample grid in tau: ``n_colloc`` uniform samples and ``extra_tau``, sorted."""
+        tau = np.linspace(0.0, 1.0, self.n_colloc)
+        return np.sort(np.concatenate([tau, self.extra_tau])) if self.extra_tau else tau
+
+    @property
+    def n_samples(self) -> int:
+        """Number of samples (each with the rows of ``con_names``)."""
+        return self.n_colloc + len(self.extra_tau)
 
     @property
     def n_lp(self) -> int:
@@ -182,31 +192,10 @@ def _layout(sizes: list[tuple[str, int]]) -> dict:
     return out
 
 
-def _linear_part(st: Structure, x, p, n_p: int, p_layout: dict, B0, B1):
-    """``(g_lin, its Jacobian, lam -> Hessian of lam^T g_lin, block sizes)`` on the MX
-    variables. With free passage times the rows are an SX Function with SX derivatives (the
-    MX AD of the piecewise passage rows cost 1.65 s and 260 MB of the 16-waypoint build;
-    docs/mintime.md "Allocator and build"); otherwise MX, whose matrix AD of the dense
-    parametric waypoint rows ``Wpos P`` is the cheaper one (the SX Jacobian of those took
-    1.44 s at 32 waypoints)."""
-    if not st.passage:
-        g_lin, sizes = linear_rows(st, x, p, p_layout, B0, B1)
-        return (g_lin, ca.jacobian(g_lin, x),
-                lambda lam: ca.hessian(ca.dot(lam, g_lin), x)[0], sizes)
-    xs, ps = ca.SX.sym("x", st.n_x), ca.SX.sym("p", n_p)
-    g_sx, sizes = linear_rows(st, xs, ps, p_layout, B0, B1)
-    lam_sx = ca.SX.sym("lam_lin", g_sx.numel())
-    g_fun = ca.Function("nlp_g_lin", [xs, ps], [g_sx], ["x", "p"], ["g"])
-    jac_fun = ca.Function("nlp_jac_lin", [xs, ps], [ca.jacobian(g_sx, xs)])
-    hess_fun = ca.Function("nlp_hess_lin", [xs, ps, lam_sx],
-                           [ca.hessian(ca.dot(lam_sx, g_sx), xs)[0]])
-    return g_fun(x, p), jac_fun(x, p), lambda lam: hess_fun(x, p, lam), sizes
-
-
 def _build(st: Structure, print_level: int, max_iter: int, tol: float,
            callback, warm: bool = False) -> _Solver:
     t0 = time.perf_counter()
-    n, N, d = st.n_ctrl, st.n_colloc, st.degree
+    n, N, d = st.n_ctrl, st.n_samples, st.degree
     knots = st.knots
     tau = st.tau_colloc
     Bstack = np.stack([basis_matrix(knots, d, tau, k) for k in range(N_XD)])   # (7, N, n)
@@ -215,8 +204,9 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
     G = derivative_gram(knots, d, st.smoothness_order)
     nI, n_lp = st.n_interior, st.n_lp
 
-    p_layout = _layout([("veh", N_PARAMS), ("T0", 1), ("w", 3), ("psi", 3 * N),
-                        ("Wpos", nI * n), ("Wvel", nI * n), ("lp", n_lp)])
+    # the samples' parameters last: the non-sample rows' Functions do not depend on N
+    p_layout = _layout([("veh", N_PARAMS), ("T0", 1), ("w", 3), ("Wpos", nI * n),
+                        ("Wvel", nI * n), ("lp", n_lp), ("psi", 3 * N)])
     n_p = sum(sl.stop - sl.start for sl in p_layout.values())
     x = ca.MX.sym("x", st.n_x)
     p = ca.MX.sym("p", n_p)
@@ -229,7 +219,7 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
     c = s / T0
 
     # the non-sample rows (planner.nlp_rows), their Jacobian and Hessian
-    g_lin, jac_lin, hess_lin, sizes = _linear_part(st, x, p, n_p, p_layout, B0, B1)
+    g_lin, jac_lin, hess_lin, sizes = linear_part(st, x, p, p_layout, B0, B1)
     n_lin = g_lin.numel()
     g_parts = [g_lin]
 
@@ -348,7 +338,7 @@ def _n_g(st: Structure) -> int:
     n_yaw = (2 * len(YAW_ROW_ORDERS) + st.n_interior) if st.yaw else 0
     n_order = st.n_interior + 1 if st.passage else 0
     return (2 * N_END_ROWS * 3 + 6 * st.n_interior + n_yaw + n_order
-            + len(st.con_names()) * st.n_colloc)
+            + len(st.con_names()) * st.n_samples)
 
 
 _SOLVERS: dict = {}

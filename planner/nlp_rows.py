@@ -8,13 +8,15 @@ as parameters; free: :func:`planner.passage.passage_rows`), the yaw rows
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import casadi as ca
 import numpy as np
 
 from .boundary import END_ORDERS, YAW_ROW_ORDERS
 from .passage import passage_rows
 
-__all__ = ["linear_rows", "sparse_dm"]
+__all__ = ["linear_rows", "linear_part", "sparse_dm"]
 
 
 def sparse_dm(A: np.ndarray) -> ca.DM:
@@ -37,7 +39,7 @@ def linear_rows(st, x, p, p_layout: dict, B0, B1):
     (``st``: the :class:`planner.nlp.Structure`; ``B0``, ``B1``: the basis rows of
     derivatives 0..6 at tau = 0 and 1).
 
-    ``planner.nlp._linear_part`` builds them in SX when the passage times are free (the MX
+    :func:`linear_part` builds them in SX when the passage times are free (the MX
     Jacobian and Hessian of the piecewise passage rows, :func:`planner.passage.passage_rows`,
     cost 1.65 s and 260 MB of the 16-waypoint build) and in MX otherwise (the MX Jacobian of
     the dense parametric rows ``Wpos P`` is the cheaper one); docs/mintime.md "Allocator
@@ -88,3 +90,41 @@ def linear_rows(st, x, p, p_layout: dict, B0, B1):
         add("wp_order", ca.diff(ca.vertcat(0.0, tau_p, 1.0)))
 
     return ca.vertcat(*g_parts), sizes
+
+
+#: The SX Functions of the non-sample rows with free passage times, by the structure
+#: without its samples (:func:`linear_part`): a refined grid's NLP reuses its coarser grid's
+#: (measured on the zig-zag of 16 waypoints: the refined polish's build 1.81 -> 0.25 s; the
+#: free stage's, which makes them, 2.1-2.4 s).
+_LINEAR: dict = {}
+
+
+def linear_part(st, x, p, p_layout: dict, B0, B1):
+    """``(g_lin, its Jacobian, lam -> Hessian of lam^T g_lin, block sizes)`` of
+    :func:`linear_rows` on the MX variables ``x``, ``p`` of :func:`planner.nlp._build`.
+
+    With free passage times the rows are an SX Function with SX derivatives (the MX AD of
+    the piecewise passage rows cost 1.65 s and 260 MB of the 16-waypoint build;
+    docs/mintime.md "Allocator and build"), of the parameters ahead of the limits' and the
+    samples' only, and built once per structure without its samples (:data:`_LINEAR`);
+    otherwise MX, whose matrix AD of the dense parametric waypoint rows ``Wpos P`` is the
+    cheaper one (the SX Jacobian of those took 1.44 s at 32 waypoints)."""
+    if not st.passage:
+        g_lin, sizes = linear_rows(st, x, p, p_layout, B0, B1)
+        return (g_lin, ca.jacobian(g_lin, x),
+                lambda lam: ca.hessian(ca.dot(lam, g_lin), x)[0], sizes)
+    n_fix = p_layout["lp"].start      # (veh, T0, w, Wpos, Wvel): not the limits', samples'
+    # linear_rows reads neither the sample grid nor the rows' limits, Hessian or objective
+    key = (replace(st, n_colloc=0, extra_tau=(), rows=(), hessian="", smoothness_order=0),
+           n_fix)
+    if key not in _LINEAR:
+        xs, ps = ca.SX.sym("x", st.n_x), ca.SX.sym("p", n_fix)
+        g_sx, sizes = linear_rows(st, xs, ps, p_layout, B0, B1)
+        lam_sx = ca.SX.sym("lam_lin", g_sx.numel())
+        _LINEAR[key] = (ca.Function("nlp_g_lin", [xs, ps], [g_sx], ["x", "p"], ["g"]),
+                        ca.Function("nlp_jac_lin", [xs, ps], [ca.jacobian(g_sx, xs)]),
+                        ca.Function("nlp_hess_lin", [xs, ps, lam_sx],
+                                    [ca.hessian(ca.dot(lam_sx, g_sx), xs)[0]]), sizes)
+    g_fun, jac_fun, hess_fun, sizes = _LINEAR[key]
+    pf = p[:n_fix]
+    return g_fun(x, pf), jac_fun(x, pf), lambda lam: hess_fun(x, pf, lam), list(sizes)

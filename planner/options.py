@@ -82,7 +82,9 @@ class PlanOptions:
     check_tol : float
         Relative tolerance of that check (of the limit's scale), default 1e-3.
     max_refinements : int
-        How many times the collocation grid may be doubled after a failed check, default 3.
+        How many times the collocation grid may be refined after a failed check, default 3
+        (each time the samples of the knot spans where the check fails are doubled:
+        ``planner.grid.refined_samples``).
     backoff : float
         Relative tightening of every inequality at the collocation samples, so the
         trajectory between samples stays inside the limits, default 5e-3.
@@ -91,10 +93,12 @@ class PlanOptions:
         rate depends on x_L^(5), which bulges more between samples).
     rotor_backoff : float or None
         Relative tightening of the rotor-thrust rows at the samples (of ``rotor_upper``).
-        ``None`` (default): 1.5 % at 8 or fewer samples per span, scaled by (8 / samples
-        per span)^2 on finer grids and at least ``backoff``
-        (:func:`planner.limits.rotor_backoff`: the rotor thrusts depend on x_L^(6) and slip
-        1.0-1.8 % of ``rotor_upper`` between 8 samples per span).
+        ``None`` (default): ``backoff``. The rotor thrusts depend on x_L^(6) and slip 1.0-1.8 %
+        of ``rotor_upper`` between 8 samples per span, so with 0.5 % the dense check often
+        fails and the failing spans are refined (``planner.grid``); 0.015 passes at 8 samples
+        per span on the first grid: measured on random 8-waypoint missions, 0.78x the CPU
+        (geometric mean) and plans 0.3 % longer (docs/mintime.md, 2026-12-25, second
+        session).
     tol : float
         Ipopt ``tol``, default 1e-6.
     max_iter : int

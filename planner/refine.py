@@ -3,8 +3,9 @@ r"""One time allocation solved: NLP numbers, grid refinement, free passage times
 :func:`_solve_allocation` is the inner loop of every flat plan (:mod:`planner.solve`,
 :mod:`planner.mintime`): it fills the cached NLP of :mod:`planner.nlp` with a mission's
 numbers (:func:`_nlp_input`), solves it, frees the interior passage times
-(:mod:`planner.passage`) where :func:`planner.passage.free_allocation` allows, and doubles the
-collocation grid until the plan passes the dense check of every limit.
+(:mod:`planner.passage`) where :func:`planner.passage.free_allocation` allows, and refines the
+collocation grid where the plan fails the dense check of every limit until it passes
+(:func:`refined_samples`).
 """
 
 from __future__ import annotations
@@ -19,6 +20,14 @@ from dynamics.flatness import params_vector
 
 from .boundary import END_ORDERS, end_values
 from .constraints import dense_check
+from .grid import (
+    LOCAL_REFINEMENT,
+    LOCAL_WARM_HESSIANS,
+    WARM_START,
+    WARM_START_HESSIANS,
+    refined_samples,
+    warm_multipliers,
+)
 from .limits import row_parameters
 from .nlp import PLAN_EQUALITY_TOL, NLPInput, get_solver, join_x, solve_nlp, split_passage, split_x
 from .passage import MIN_SEGMENT_FRACTION, at_window_edge, window_bounds, windows
@@ -41,7 +50,7 @@ def _nlp_input(prob, sv, P, T0, tau_wp, mode, fixed_s: bool, gram, weight_factor
     st = prob.structure
     lim, opts = prob.lim, prob.opts
     veh = prob.mission.vehicle
-    n, N = st.n_ctrl, st.n_colloc
+    n, N = st.n_ctrl, st.n_samples
     d, kn = st.degree, prob.knots
     # boundary bounds (rows normalised exactly as in nlp._build; the velocity row is
     # multiplied by the time scale there, so its value is the physical one)
@@ -69,7 +78,7 @@ def _nlp_input(prob, sv, P, T0, tau_wp, mode, fixed_s: bool, gram, weight_factor
     if st.passage:
         lb.append(MIN_SEGMENT_FRACTION * np.diff(tau_wp))
         ub.append(np.full(nI + 1, np.inf))
-    clo, cup, lp = row_parameters(lim, veh, opts, st.rows, prob.samples_per_span)
+    clo, cup, lp = row_parameters(lim, veh, opts, st.rows)
     lb.append(np.tile(clo, N))
     ub.append(np.tile(cup, N))
     lbg, ubg = np.concatenate(lb), np.concatenate(ub)
@@ -193,8 +202,7 @@ FIXED_RESTARTS = 1
 #: 160 iterations); the guard cut it and its restart planned the same (10.5 -> 6.8 s CPU),
 #: as on seed 3 (above 3 from iteration 56, "Restoration_Failed" at 130: 44 -> 7 s CPU);
 #: with rotor rows seed 3 stayed above 7 from its second iterate on, at up to 4 s per
-#: iteration (the regularised KKT systems), and took > 400 s; cut, 30 s (15 s with the
-#: rotor rows' backoff of :func:`planner.limits.rotor_backoff`).
+#: iteration (the regularised KKT systems), and took > 400 s; cut, 30 s.
 FIXED_GIVE_UP = (3.0, 20)
 #: Every stage remembers its iterate of least objective among those violating no
 #: (normalised) row by more than this; a restart starts there (:func:`planner.nlp.solve_nlp`).
@@ -269,8 +277,9 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
     many starts). A stage that fails hands on the last
     successful stage's optimum (``stats["allocation"]``: "free" or "fixed", with the failed
     stage and its status after a fall-back; ``stats["allocation_stages"]``: (stage, status,
-    iterations) of every solve). The grid is refined after the last stage. ``res["tau_wp"]``
-    is the allocation of the returned solution.
+    iterations) of every solve). The grid is refined after the last stage, in the knot spans
+    where the dense check fails (:data:`LOCAL_REFINEMENT`). ``res["tau_wp"]`` is the
+    allocation of the returned solution.
     """
     opts = prob.opts
     sps = opts.samples_per_span
@@ -292,7 +301,8 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
         name, _, factor = stages[k]
         t0 = time.perf_counter()
         dual = (prev is not None and WARM_START[prev[2]]
-                and pr.structure.hessian in WARM_START_HESSIANS)
+                and pr.structure.hessian in (LOCAL_WARM_HESSIANS if prev[2] == "local"
+                                             else WARM_START_HESSIANS))
         sv, cached = get_solver(pr.structure, opts.print_level, opts.max_iter, opts.tol,
                                 progress is not None, dual)
         stats["setup_time_s"] += 0.0 if cached else time.perf_counter() - t0
@@ -401,51 +411,13 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
         if refinement == opts.max_refinements:
             return None, margins, res
         refinement += 1
-        sps *= 2
-        prev = (sv, res, "refinement")
-        pr = pr.with_samples(sps)
-
-
-#: Which re-solves start from the previous solve's multipliers (:func:`warm_multipliers`)
-#: with a warm-started solver (``planner.nlp.WARM_START_OPTIONS``): after a refinement of the
-#: sample grid, and at the next stage of a free allocation (:func:`_stages`; off: measured,
-#: the free stage of a zig-zag of 8 took 55 -> 80..250 iterations, the polish of waypoints_3d
-#: 37 -> 52; an interior-point start near the old optimum does not pay when the optimum moves).
-WARM_START = {"refinement": True, "stage": False}
-#: ... and only for these Hessians. Measured (branch h-coarse, same process, docs/mintime.md):
-#: the L-BFGS re-solves after a refinement take 35 -> 15 iterations (x5/R), 46 -> 32 (obst/R),
-#: 134 -> 60 (rest_to_rest at 8 samples per span); the exact-Hessian ones 76 -> 76
-#: (zig-zag of 4 with rotor rows) and 31 -> 138 (zig-zag of 8, 25 -> 56 s CPU).
-WARM_START_HESSIANS = ("lbfgs",)
-
-
-def warm_multipliers(sv0, sv1, res0) -> tuple[np.ndarray, np.ndarray]:
-    """``(lam_x0, lam_g0)`` for solver ``sv1`` from the solution ``res0`` of solver ``sv0``, the
-    same problem up to its sample grid and free passage times: the rows' multipliers by block
-    name (a block that is new or changed size starts at 0), the sample rows' interpolated
-    linearly in tau and scaled by the ratio of the sample spacings (a sample's multiplier is a
-    force density times its spacing); the bound multipliers of ``(P, y, s)`` copied, those of
-    new passage times 0."""
-    lam_g0 = np.asarray(res0["lam_g"], dtype=float)
-    lam_g = np.zeros(sv1.n_g)
-    for name, sl in sv1.g_blocks.items():
-        sl0 = sv0.g_blocks.get(name)
-        if sl0 is None:
-            continue
-        if name == "colloc":
-            n_con = len(sv0.structure.con_names())
-            tc, tf = sv0.structure.tau_colloc, sv1.structure.tau_colloc
-            L0 = lam_g0[sl0].reshape(tc.size, n_con)                      # sample-major
-            ratio = (tc.size - 1) / (tf.size - 1)
-            lam_g[sl] = (np.stack([np.interp(tf, tc, L0[:, i]) for i in range(n_con)], axis=1)
-                         * ratio).reshape(-1)
-        elif sl0.stop - sl0.start == sl.stop - sl.start:
-            lam_g[sl] = lam_g0[sl0]
-    lam_x0 = np.asarray(res0["lam_x"], dtype=float)
-    lam_x = np.zeros(sv1.n_x)
-    n = min(sv0.n_x, sv1.n_x)
-    lam_x[:n] = lam_x0[:n]
-    return lam_x, lam_g
+        tau_add = refined_samples(pr, traj) if LOCAL_REFINEMENT else np.zeros(0)
+        prev = (sv, res, "local" if tau_add.size else "refinement")
+        if tau_add.size:
+            pr = pr.with_extra_samples(tau_add)
+        else:
+            sps *= 2
+            pr = pr.with_samples(sps)
 
 
 def _checked(pr, P, T, tau_wp, cy):

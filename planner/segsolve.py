@@ -100,8 +100,7 @@ def _bounds(prob, sv, st: SegStructure, T_fixed=None):
         eq(np.zeros(3 * (N_XD - 1)))
     if st.fixed_time:
         eq([1.0])
-    clo, cup, lp = row_parameters(prob.lim, prob.mission.vehicle, prob.opts, st.rows,
-                                  prob.opts.samples_per_span)
+    clo, cup, lp = row_parameters(prob.lim, prob.mission.vehicle, prob.opts, st.rows)
     N = int(sum(st.seg_samples))
     lb.append(np.tile(clo, N))
     ub.append(np.tile(cup, N))

@@ -135,7 +135,7 @@ class _Problem:
     """Everything about one mission and one structure needed for guesses and bounds."""
 
     def __init__(self, mission, opts: PlanOptions, lim: ResolvedLimits, samples_per_span,
-                 hessian: str = "lbfgs", passage: tuple = ()):
+                 hessian: str = "lbfgs", passage: tuple = (), extra_tau: tuple = ()):
         opts = opts.resolved(mission)
         if samples_per_span is None:
             samples_per_span = opts.samples_per_span
@@ -157,21 +157,28 @@ class _Problem:
             n_colloc=samples_per_span * (n_ctrl - opts.degree) + 1, n_interior=K - 2,
             rows=active_rows(lim),
             smoothness_order=int(mission.objective.smoothness_order), hessian=h, yaw=yaw,
-            passage=tuple(passage))
+            passage=tuple(passage), extra_tau=tuple(extra_tau))
         self.knots = self.structure.knots
         self._end_rows = None            # basis rows of the end conditions (equality_rows)
         self.yaw = _yaw_values(mission)
         self.fmap = FlatnessMap(mission.vehicle)
 
     def with_samples(self, samples_per_span):
+        """The same problem on the uniform grid of ``samples_per_span`` (no added samples)."""
         return _Problem(self.mission, self.opts, self.lim, samples_per_span, self.hessian,
                         self.structure.passage)
+
+    def with_extra_samples(self, tau):
+        """The same problem with the samples ``tau`` added to its grid (a local refinement)."""
+        extra = np.concatenate([self.structure.extra_tau, np.asarray(tau, dtype=float)])
+        return _Problem(self.mission, self.opts, self.lim, self.samples_per_span,
+                        self.hessian, self.structure.passage, tuple(np.sort(extra).tolist()))
 
     def with_passage(self, wins):
         """The same problem with the free passage times of the windows ``wins``
         (:mod:`planner.passage`)."""
         return _Problem(self.mission, self.opts, self.lim, self.samples_per_span,
-                        self.hessian, wins)
+                        self.hessian, wins, self.structure.extra_tau)
 
     def free_passage(self) -> bool:
         """Whether the interior passage times are NLP variables (:func:`free_allocation`)."""

@@ -117,7 +117,7 @@ def plan_yaw(result, options) -> tuple[FlatTrajectory | None, dict]:
     Ytau = np.transpose(X * (T ** np.arange(7.0))[None, None, :], (1, 0, 2)).reshape(3, 7 * N)
     B = [basis_matrix(knots, d, tau, k) for k in range(3)]                  # (N, n) each
     rows = active_rows(lim)
-    lo, hi, lp = row_parameters(lim, veh, options, rows, options.samples_per_span)
+    lo, hi, lp = row_parameters(lim, veh, options, rows)
     lp = lp if lp.size else np.zeros(1)
     p = params_vector(veh)
     point, _ = point_sx(rows)        # symbolic: this NLP differentiates it

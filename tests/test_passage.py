@@ -504,14 +504,14 @@ def test_polish_budget_stops_it_and_hands_on_the_free_stage(monkeypatch, zigzag_
 
 @pytest.mark.parametrize("yaw", [False, True])
 def test_sx_linear_rows_equal_the_mx_formulation(yaw):
-    """planner.nlp._linear_part with free passage times (SX rows, SX Jacobian and Hessian,
+    """planner.nlp_rows.linear_part with free passage times (SX rows, SX Jacobian and Hessian,
     called from MX) against the same rows built in MX and differentiated by casadi's MX AD
     (the formulation before): values, Jacobian and the Hessian of lam^T g at an arbitrary
     point. Tolerance: both are the same polynomials in a different summation order."""
     import casadi as ca
 
-    from planner.nlp import _layout, _linear_part
-    from planner.nlp_rows import linear_rows
+    from planner.nlp import _layout
+    from planner.nlp_rows import linear_part, linear_rows
 
     st, kn, wins = _passage_structure(yaw)
     d = st.degree
@@ -520,7 +520,7 @@ def test_sx_linear_rows_equal_the_mx_formulation(yaw):
     lay = _layout([("veh", 3), ("T0", 1), ("lp", 2)])
     n_p = 6
     x, p = ca.MX.sym("x", st.n_x), ca.MX.sym("p", n_p)
-    g_sx, jac_sx, hess_sx, sizes = _linear_part(st, x, p, n_p, lay, B0, B1)
+    g_sx, jac_sx, hess_sx, sizes = linear_part(st, x, p, lay, B0, B1)
     g_mx, sizes_mx = linear_rows(st, x, p, lay, B0, B1)
     assert sizes == sizes_mx and {"wp_pos", "wp_vel", "wp_order"} <= {s for s, _ in sizes}
     lam = ca.MX.sym("lam", g_mx.numel())

@@ -18,7 +18,7 @@ from dynamics.params import VehicleParams
 from dynamics.rotors import RotorModel, allocate
 from planner.api import plan
 from planner.constraints import resolve_limits
-from planner.limits import ROTOR_BACKOFF_AT_8, active_rows, rotor_backoff, row_parameters
+from planner.limits import active_rows, row_parameters
 from planner.options import PlanOptions
 from slung.io.examples import load_example
 from slung.io.mission_toml import mission_from_toml_string
@@ -226,24 +226,18 @@ def test_free_durations_trust_region_phases_meet_the_rotor_rows(monkeypatch):
     assert r.duration < old.duration
 
 
-def test_rotor_backoff_follows_the_sample_spacing():
-    """``planner.limits.rotor_backoff``: ROTOR_BACKOFF_AT_8 at 8 samples per span, 4 times
-    smaller at 16 (the slip between samples ~ h^2), never below ``backoff``; a set
-    ``PlanOptions.rotor_backoff`` wins. The NLP's rotor rows carry it (upper bound 1 - b of
-    ``rotor_upper``, lower ``rotor_lower / rotor_upper + b``); the other rows keep ``backoff``."""
+def test_rotor_rows_carry_their_backoff():
+    """``PlanOptions.rotor_backoff``: ``backoff`` when ``None`` (default), else its value, on
+    the NLP's rotor rows only (upper bound 1 - b of ``rotor_upper``, lower ``rotor_lower /
+    rotor_upper + b``); the other rows keep ``backoff``."""
     o = PlanOptions()
-    assert rotor_backoff(o, 8) == pytest.approx(ROTOR_BACKOFF_AT_8)
-    assert rotor_backoff(o, 16) == pytest.approx(max(o.backoff, ROTOR_BACKOFF_AT_8 / 4))
-    assert rotor_backoff(o, 64) == o.backoff
-    assert rotor_backoff(o, 2) == pytest.approx(ROTOR_BACKOFF_AT_8)      # coarser: not more
-    assert rotor_backoff(o.replace(rotor_backoff=0.02), 64) == 0.02
     m = mission()
     lim = resolve_limits(m, o)
     rows = active_rows(lim)
     names = [n for n, k in rows for _ in range(k)]
     i = names.index("rotor")
-    for sps, b in ((8, ROTOR_BACKOFF_AT_8), (None, o.backoff)):
-        lo, hi, _ = row_parameters(lim, m.vehicle, o, rows, sps)
+    for opts, b in ((o, o.backoff), (o.replace(rotor_backoff=0.02), 0.02)):
+        lo, hi, _ = row_parameters(lim, m.vehicle, opts, rows)
         assert hi[i:i + 4] == pytest.approx([1.0 - b] * 4)
         assert lo[i:i + 4] == pytest.approx([lim.rotor_lower / lim.rotor_upper + b] * 4)
         assert hi[names.index("thrust")] == pytest.approx(
@@ -252,16 +246,28 @@ def test_rotor_backoff_follows_the_sample_spacing():
         PlanOptions(rotor_backoff=0.5)
 
 
-def test_multi_waypoint_rotor_plan_passes_the_dense_check_on_its_first_grid():
-    """waypoints_3d (the example's rotor model and limits, 8 samples per span): with the
-    general backoff (0.5 %) on the rotor rows their thrusts slipped ~1 % of ``rotor_upper``
-    between samples, the dense check failed and the plan was solved again on the doubled grid
-    (3.0993 s, 14.6 s CPU, 82 more iterations); with the rotor rows' own backoff
-    (``planner.limits.rotor_backoff``) it passes on the first grid (3.1072 s, 4.6 s CPU).
-    Tried: with ``rotor_backoff = 0.005`` the first assertion fails (1 refinement)."""
+def test_multi_waypoint_rotor_plan_is_refined_where_its_rotor_rows_slip(monkeypatch):
+    """waypoints_3d (the example's rotor model and limits, 8 samples per span): the rotor
+    thrusts (A^-1 (f, M), M from x_L^(6)) slip ~1 % of ``rotor_upper`` between samples, more
+    than the 0.5 % backoff, so the first grid's plan fails the dense check on the rotor rows
+    and only the failing knot spans and their neighbours are refined (measured: 48 samples
+    added to 249, one warm re-solve of 17 iterations; 3.0987 s, against 3.0993 s when the
+    whole grid was doubled and 3.1072 s with a 1.5 % rotor backoff that passed on the first
+    grid). Tried: with ``LOCAL_REFINEMENT`` off the ``extra_tau`` assertion fails."""
+    from planner import refine
+
+    structures = []
+    real = refine.solve_nlp
+
+    def spy(sv, inp, *a, **k):
+        structures.append(sv.structure)
+        return real(sv, inp, *a, **k)
+
+    monkeypatch.setattr(refine, "solve_nlp", spy)
     r = plan(load_example("waypoints_3d"))
-    assert r.stats["refinements"] == 0
+    assert r.stats["refinements"] >= 1
+    assert structures[-1].extra_tau and structures[-1].n_samples < 2 * structures[0].n_samples
     margins = r.stats["dense_check_margins"]
     assert "rotor_upper" in margins and "rotor_lower" in margins
     assert min(margins.values()) >= -PlanOptions().check_tol
-    assert r.duration < 3.12
+    assert r.duration < 3.105

@@ -18,7 +18,7 @@ def _fake_solver(n_samples, n_con, blocks, n_x):
     for name, size in blocks + [("colloc", n_samples * n_con)]:
         g_blocks[name] = slice(i, i + size)
         i += size
-    st = SimpleNamespace(tau_colloc=np.linspace(0.0, 1.0, n_samples),
+    st = SimpleNamespace(tau_colloc=np.linspace(0.0, 1.0, n_samples), extra_tau=(),
                          con_names=lambda: [f"r{k}" for k in range(n_con)])
     return SimpleNamespace(g_blocks=g_blocks, structure=st, n_g=i, n_x=n_x)
 
