@@ -17,6 +17,7 @@ from typing import Iterator
 
 from . import solve as _solve
 from .interrupt import StopRequest
+from .ipopt import pin_blas_threads
 from .options import PlanOptions
 from .result import PlanResult
 from .trajectory import FlatTrajectory
@@ -35,6 +36,7 @@ def plan(mission, options: PlanOptions | None = None, *, progress=None) -> PlanR
     swallow it; the solver cache stays valid, so a later ``plan()`` works as usual.
     """
     _check_grid_size(mission, options)
+    pin_blas_threads()
     with interruptible():
         res = _solve.plan(mission, options, progress=progress)
         opts = res.options

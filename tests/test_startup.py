@@ -141,9 +141,10 @@ def test_cli_pins_numpy_blas_threads_before_numpy_loads():
 
 
 def test_library_plan_bytes_do_not_depend_on_blas_threads(tmp_path):
-    """planner.api.plan from Python (no slung.cli, so numpy's BLAS keeps its threads): the
-    CSV bytes are those of a single-threaded process (planner.ipopt pins CasADi's OpenBLAS;
-    tests/test_cli.py checks the command line, which now pins numpy's too)."""
+    """planner.api.plan from Python (no slung.cli, so numpy's BLAS starts on every core): the
+    CSV bytes are those of a single-threaded process (planner.ipopt pins CasADi's OpenBLAS
+    and, at plan(), numpy's; tests/test_cli.py checks the command line, which pins numpy's
+    before it loads)."""
     import os
 
     if (os.cpu_count() or 1) < 2:
@@ -162,6 +163,31 @@ def test_library_plan_bytes_do_not_depend_on_blas_threads(tmp_path):
         assert r.returncode == 0, r.stderr
         outs.append(out.read_bytes())
     assert outs[0] == outs[1]
+
+
+def test_library_plan_pins_numpy_blas_threads():
+    """planner.api.plan (and plan_collocation) from Python run NumPy's BLAS on CasADi's
+    thread count (planner.ipopt.pin_blas_threads): 1 by default, even when NumPy started with
+    more, the user's ``OPENBLAS_NUM_THREADS`` when set. Without it the zig-zag of 32 waypoints
+    planned 24.46 s on 2 threads and 18.20 s on 1 (planner.ipopt's docstring)."""
+    code = ("from threadpoolctl import threadpool_info, threadpool_limits\n"
+            "import numpy\n"
+            "threadpool_limits(2, user_api='blas')\n"
+            "def n():\n"
+            "    return sorted({i['num_threads'] for i in threadpool_info()\n"
+            "                   if i['user_api'] == 'blas'})\n"
+            "before = n()\n"
+            "from planner.api import plan; from slung.io.examples import load_example\n"
+            "plan(load_example('rest_to_rest'))\n"
+            "print(before, n())\n")
+    for user, expected in ((None, "[2] [1]"), ("3", "[2] [3]")):
+        env = _env_without_threads()
+        if user:
+            env["OPENBLAS_NUM_THREADS"] = user
+        r = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True,
+                           text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+        assert r.stdout.strip() == expected
 
 
 def test_sweep_package_names_are_lazy():

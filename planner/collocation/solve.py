@@ -16,7 +16,7 @@ import numpy as np
 
 from dynamics.errors import InfeasibleError, InvalidInputError, SolverError
 
-from ..ipopt import ipopt_solver
+from ..ipopt import ipopt_solver, pin_blas_threads
 from ..nlp import ProgressCallback
 from .context import _context
 from .guess import _guess_from_plan, _initial_guess
@@ -253,6 +253,7 @@ def plan_collocation(mission, options: Optional[CollocationOptions] = None, *,
     from planner.options import PlanOptions
 
     t_start, c_start = time.perf_counter(), time.process_time()
+    pin_blas_threads()
     opts = _validated_options(mission, options, progress)
     popts = PlanOptions() if plan_options is None else plan_options
     lim = resolve_limits(mission, popts)
