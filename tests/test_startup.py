@@ -114,6 +114,18 @@ def _env_without_threads():
             if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
 
 
+def _output_with_threads(code: str, threads, timeout: float) -> str:
+    """stdout of ``python -c code`` without the thread variables, ``OPENBLAS_NUM_THREADS``
+    set to ``threads`` when given."""
+    env = _env_without_threads()
+    if threads:
+        env["OPENBLAS_NUM_THREADS"] = threads
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True,
+                       text=True, timeout=timeout)
+    assert r.returncode == 0, r.stderr
+    return r.stdout.strip()
+
+
 def test_cli_pins_numpy_blas_threads_before_numpy_loads():
     """slung.cli sets OPENBLAS_NUM_THREADS=1 before numpy is imported (numpy's OpenBLAS
     reads it when it loads), the variable planner.ipopt pins; a user's value is kept."""
@@ -131,13 +143,7 @@ def test_cli_pins_numpy_blas_threads_before_numpy_loads():
             "import slung.cli\n"
             "print(seen[0])\n")
     for user, expected in ((None, "1"), ("3", "3")):
-        env = _env_without_threads()
-        if user:
-            env[BLAS_THREADS_ENV] = user
-        r = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True,
-                           text=True, timeout=60)
-        assert r.returncode == 0, r.stderr
-        assert r.stdout.strip() == expected
+        assert _output_with_threads(code, user, 60) == expected
 
 
 def test_library_plan_bytes_do_not_depend_on_blas_threads(tmp_path):
@@ -181,13 +187,7 @@ def test_library_plan_pins_numpy_blas_threads():
             "plan(load_example('rest_to_rest'))\n"
             "print(before, n())\n")
     for user, expected in ((None, "[2] [1]"), ("3", "[2] [3]")):
-        env = _env_without_threads()
-        if user:
-            env["OPENBLAS_NUM_THREADS"] = user
-        r = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True,
-                           text=True, timeout=300)
-        assert r.returncode == 0, r.stderr
-        assert r.stdout.strip() == expected
+        assert _output_with_threads(code, user, 300) == expected
 
 
 def test_sweep_package_names_are_lazy():
