@@ -45,6 +45,7 @@ import numpy as np
 from dynamics.flatness import N_PARAMS, N_XL_DERIVS
 
 from .boundary import N_END_ROWS, YAW_ROW_ORDERS
+from .cache import LRUCache
 from .ipopt import ipopt_solver
 from .limits import n_parameters, row_names
 from .nlp_rows import linear_part
@@ -84,6 +85,19 @@ YAW_SMOOTH_WEIGHT = 1e-4
 #: shorter (-1.3 / -5.3 / -0.4 %), 2 longer (+0.6 / +0.4 %), CPU geometric mean 0.56. 1
 #: measured close to 10 on the failing missions, with more restarts.
 PASSAGE_THETA_MAX_FACT = 10.0
+#: Ipopt's ``watchdog_shortened_iter_trigger`` in the same solves: 0 turns the watchdog off
+#: (Ipopt's default 10: after 10 consecutive shortened steps it accepts one full trial step
+#: without the filter's test). Measured (docs/mintime.md, third session of 2026-12-25): on
+#: 16 random waypoints with the examples' rotor rows (seed 0) the free stage's first solve,
+#: nearly feasible (violation 3e-2) at iteration 65, accepted a watchdog step to violation 15,
+#: went to the restoration phase and never came back (objective 0.47 -> 33, the
+#: regularisation at 1e5-1e9, > 10 s per iteration, > 400 s in all); without the watchdog it
+#: converged in 152 iterations (9.1477 s plan, 60 s CPU). On random 8 waypoints seed 10 the
+#: free stage's first solve ran out of its 250 iterations (57 s CPU), without the watchdog
+#: it converged in 136 (27 s, the same plan). The 8-waypoint ensembles with and without
+#: rotor rows (seeds 0-19, 0-11) and 16 waypoints seeds 0-10 otherwise gave the same
+#: iterations (the watchdog never fired there).
+PASSAGE_WATCHDOG_TRIGGER = 0
 
 # Ipopt settings: measured on this machine, MUMPS stalls at tiny steps unless
 # mumps_scaling = 0; single-threaded linear algebra is faster on 2 cores.
@@ -322,6 +336,7 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
             opts["ipopt"]["mu_strategy"] = "adaptive"
     if st.passage:
         opts["ipopt"]["theta_max_fact"] = PASSAGE_THETA_MAX_FACT
+        opts["ipopt"]["watchdog_shortened_iter_trigger"] = PASSAGE_WATCHDOG_TRIGGER
     if warm:
         opts["ipopt"].update(WARM_START_OPTIONS)
     if callback is not None:
@@ -341,7 +356,10 @@ def _n_g(st: Structure) -> int:
             + len(st.con_names()) * st.n_samples)
 
 
-_SOLVERS: dict = {}
+#: The built solvers, by structure and Ipopt settings (:func:`get_solver`): the 16 most
+#: recently used (one plan uses up to ~8 structures: stages, re-centred windows, refined
+#: grids, warm-started variants; :mod:`planner.cache` has the memory measured).
+_SOLVERS = LRUCache(16)
 
 #: Ipopt options of the warm-started solvers (``get_solver(..., warm=True)``): the re-solve of
 #: a refined sample grid from the coarser grid's primal and dual solution.
@@ -351,18 +369,19 @@ WARM_START_OPTIONS = {"warm_start_init_point": "yes", "mu_init": 1e-5,
 
 def get_solver(st: Structure, print_level: int, max_iter: int, tol: float,
                with_callback: bool = False, warm: bool = False) -> tuple[_Solver, bool]:
-    """Solver for structure ``st``, built once per process (returns ``(solver, was_cached)``).
+    """Solver for structure ``st``, built once per process while among the most recently
+    used (:data:`_SOLVERS`; returns ``(solver, was_cached)``).
     ``with_callback`` is ignored: every solver carries the progress callback. ``warm``: the
     solver starts from the given multipliers (``NLPInput.lam_x0``, ``lam_g0``) and a small
     barrier parameter (:data:`WARM_START_OPTIONS`)."""
     key = (st, print_level, max_iter, tol) + (("warm",) if warm else ())
-    if key in _SOLVERS:
-        return _SOLVERS[key], True
+    sv = _SOLVERS.hit(key)
+    if sv is not None:
+        return sv, True
     cb = ProgressCallback(st.n_x, _n_g(st))
     sv = _build(st, print_level, max_iter, tol, cb, warm)
     sv.callback = cb
-    _SOLVERS[key] = sv
-    return sv, False
+    return _SOLVERS.put(key, sv), False
 
 
 @dataclass

@@ -14,6 +14,7 @@ import casadi as ca
 import numpy as np
 
 from .boundary import END_ORDERS, YAW_ROW_ORDERS
+from .cache import LRUCache
 from .passage import passage_rows
 
 __all__ = ["linear_rows", "linear_part", "sparse_dm"]
@@ -95,8 +96,8 @@ def linear_rows(st, x, p, p_layout: dict, B0, B1):
 #: The SX Functions of the non-sample rows with free passage times, by the structure
 #: without its samples (:func:`linear_part`): a refined grid's NLP reuses its coarser grid's
 #: (measured on the zig-zag of 16 waypoints: the refined polish's build 1.81 -> 0.25 s; the
-#: free stage's, which makes them, 2.1-2.4 s).
-_LINEAR: dict = {}
+#: free stage's, which makes them, 2.1-2.4 s). The 16 most recently used (:mod:`planner.cache`).
+_LINEAR = LRUCache(16)
 
 
 def linear_part(st, x, p, p_layout: dict, B0, B1):
@@ -117,14 +118,16 @@ def linear_part(st, x, p, p_layout: dict, B0, B1):
     # linear_rows reads neither the sample grid nor the rows' limits, Hessian or objective
     key = (replace(st, n_colloc=0, extra_tau=(), rows=(), hessian="", smoothness_order=0),
            n_fix)
-    if key not in _LINEAR:
+    funs = _LINEAR.hit(key)
+    if funs is None:
         xs, ps = ca.SX.sym("x", st.n_x), ca.SX.sym("p", n_fix)
         g_sx, sizes = linear_rows(st, xs, ps, p_layout, B0, B1)
         lam_sx = ca.SX.sym("lam_lin", g_sx.numel())
-        _LINEAR[key] = (ca.Function("nlp_g_lin", [xs, ps], [g_sx], ["x", "p"], ["g"]),
-                        ca.Function("nlp_jac_lin", [xs, ps], [ca.jacobian(g_sx, xs)]),
-                        ca.Function("nlp_hess_lin", [xs, ps, lam_sx],
-                                    [ca.hessian(ca.dot(lam_sx, g_sx), xs)[0]]), sizes)
-    g_fun, jac_fun, hess_fun, sizes = _LINEAR[key]
+        funs = _LINEAR.put(key, (
+            ca.Function("nlp_g_lin", [xs, ps], [g_sx], ["x", "p"], ["g"]),
+            ca.Function("nlp_jac_lin", [xs, ps], [ca.jacobian(g_sx, xs)]),
+            ca.Function("nlp_hess_lin", [xs, ps, lam_sx],
+                        [ca.hessian(ca.dot(lam_sx, g_sx), xs)[0]]), sizes))
+    g_fun, jac_fun, hess_fun, sizes = funs
     pf = p[:n_fix]
     return g_fun(x, pf), jac_fun(x, pf), lambda lam: hess_fun(x, pf, lam), list(sizes)

@@ -218,6 +218,20 @@ RESTART_FEASIBLE = 1e-3
 #: iterations on, for 183-255 iterations and 20-84 s of CPU, and none of them passed an
 #: iterate shorter than its start.
 RESTART_GIVE_UP = (10.0, 80)
+#: The free stage's first solve (and each ``free_starts`` start) is given up after ``count``
+#: consecutive iterates above a violation of ``level`` (``(level, count)``), as the first
+#: stage is (:data:`FIXED_GIVE_UP`); it is then restarted from its best nearly feasible
+#: iterate (:data:`FREE_RESTARTS`, under :data:`RESTART_GIVE_UP`) or handed on. It starts from
+#: the fixed allocation's optimum, feasible, and under
+#: :data:`planner.nlp.PASSAGE_THETA_MAX_FACT` its filter admits violations up to ~10 only
+#: outside the restoration phase. Measured (docs/mintime.md, third session of 2026-12-25):
+#: the two free stages of the ensembles that derailed (8 random waypoints seed 10: 250
+#: iterations, 57 s CPU; 16 waypoints with rotor rows seed 0: > 400 s, both through Ipopt's
+#: watchdog, since turned off by :data:`planner.nlp.PASSAGE_WATCHDOG_TRIGGER`) were cut
+#: after 170 and 83 iterations and their restarts converged (the same plan in 26 s; 9.0923 s
+#: in 91 s); on the 8-waypoint ensembles with and without rotor rows and 16 waypoints seeds
+#: 0-10 it never fired.
+FREE_GIVE_UP = (3.0, 20)
 
 
 def _restartable(x, s: float, tau_wp, s_prev: float) -> bool:
@@ -272,7 +286,8 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
     :data:`MAX_RECENTRES` times). A first stage that fails (or is given up after a run of
     infeasible iterates, :data:`FIXED_GIVE_UP`) after passing a feasible iterate shorter
     than the guess starts again there (:data:`FIXED_RESTARTS`), a free stage likewise
-    from its best iterate (:data:`FREE_RESTARTS`), and once more from the nudged fixed
+    from its best iterate (:data:`FREE_RESTARTS`; also after a run of infeasible iterates,
+    :data:`FREE_GIVE_UP`), and once more from the nudged fixed
     optimum when that fails too (``PlanOptions.free_starts``, ``stats["free_starts"]``: how
     many starts). A stage that fails hands on the last
     successful stage's optimum (``stats["allocation"]``: "free" or "fixed", with the failed
@@ -318,6 +333,7 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
                         POLISH_MAX_VIOLATION if polish and not fresh else None,
                         RESTART_FEASIBLE,
                         RESTART_GIVE_UP if (name == "free" and restarts) or polish
+                        else FREE_GIVE_UP if name == "free"
                         else FIXED_GIVE_UP if not done and not fixed_s else None,
                         POLISH_FIRST_GAIN if polish and fresh else None)
         fresh = False

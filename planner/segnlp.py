@@ -44,6 +44,7 @@ import scipy.sparse
 from dynamics.flatness import N_PARAMS
 
 from .boundary import END_ORDERS, N_END_ROWS
+from .cache import LRUCache
 from .ipopt import ipopt_solver
 from .limits import n_parameters, row_names
 from .nlp import _IPOPT_BASE, N_XD, _layout, _point_function, _point_hessian
@@ -278,7 +279,9 @@ def _build(st: SegStructure, print_level, max_iter, tol, callback) -> SegSolver:
     return sv
 
 
-_SOLVERS: dict = {}
+#: The built per-segment solvers (:func:`get_seg_solver`), the 48 most recently used
+#: (refinement makes many shapes; :mod:`planner.cache`).
+_SOLVERS = LRUCache(48)
 
 
 def _n_g(st: SegStructure) -> int:
@@ -287,14 +290,13 @@ def _n_g(st: SegStructure) -> int:
 
 
 def get_seg_solver(st: SegStructure, print_level: int, max_iter: int, tol: float):
-    """Solver for ``st``, built once per process (returns ``(solver, was_cached)``)."""
+    """Solver for ``st``, built once per process while among the most recently used
+    (:data:`_SOLVERS`; returns ``(solver, was_cached)``)."""
     key = (st, print_level, max_iter, tol)
-    if key in _SOLVERS:
-        return _SOLVERS[key], True
-    if len(_SOLVERS) >= 48:                       # bounded: refinement makes many shapes
-        _SOLVERS.pop(next(iter(_SOLVERS)))
+    sv = _SOLVERS.hit(key)
+    if sv is not None:
+        return sv, True
     cb = ProgressCallback(st.n_x, _n_g(st), name="slung_seg_progress")
     sv = _build(st, print_level, max_iter, tol, cb)
     sv.callback = cb
-    _SOLVERS[key] = sv
-    return sv, False
+    return _SOLVERS.put(key, sv), False

@@ -471,6 +471,35 @@ def test_first_stage_that_stays_infeasible_is_given_up_and_restarted():
     assert r.duration < 3.745
 
 
+def test_free_stage_that_stays_infeasible_is_given_up(monkeypatch, zigzag_plans):
+    """The free stage's first solve is stopped by ``planner.refine.FREE_GIVE_UP`` (here made
+    strict: any violation above 1e-12, three iterates in a row; measured on a 16-waypoint
+    rotor mission: 83 iterations cut a solve that ran > 400 s) and the plan still comes out
+    valid: here the fixed allocation's, through every waypoint and within the dense check.
+    Tried: without the guard the free stage's first solve converges (the first row fails)."""
+    m, fixed, free = zigzag_plans
+    monkeypatch.setattr(solve_mod, "FREE_GIVE_UP", (1e-12, 3))
+    res = plan(m, PlanOptions(free_starts=0))
+    stages = res.stats["allocation_stages"]
+    assert stages[1][:2] == ("free", "Maximum_Iterations_Exceeded") and stages[1][2] <= 3
+    # not 0.1 % shorter than the fixed optimum after 2 iterations: no restart, handed on
+    assert res.stats["allocation"] == "fixed (free stage: Maximum_Iterations_Exceeded)"
+    assert res.duration == pytest.approx(fixed.duration, rel=1e-9)
+    assert _met_at_times(res) < WAYPOINT_TOL
+    assert min(res.stats["dense_check_margins"].values()) >= -PlanOptions().check_tol
+
+
+def test_free_stage_runs_without_ipopts_watchdog():
+    """The free-passage solves run with Ipopt's watchdog off
+    (``planner.nlp.PASSAGE_WATCHDOG_TRIGGER``): on the random 8-waypoint mission seed 10 the
+    watchdog's full step sent the free stage's first solve off its path, to Ipopt's 250
+    iterations (57 s CPU; its restart then planned 3.5014 s); without it that solve converges
+    in ~136 iterations to the same plan. Tried: with the watchdog on the first row fails."""
+    r = plan(random_zigzag(8, 10), PlanOptions(free_starts=0))
+    assert r.stats["allocation_stages"][1][:2] == ("free", "Solve_Succeeded")
+    assert r.duration == pytest.approx(3.5014, abs=2e-4)
+
+
 def test_polish_first_solve_is_not_stopped_by_the_violation_cap(monkeypatch, zigzag_plans):
     """``POLISH_MAX_VIOLATION`` guards only a polish's re-solves: its first solve may pass
     through violations above it (here made tiny) and still converge to the polished plan
