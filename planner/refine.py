@@ -218,19 +218,19 @@ RESTART_FEASIBLE = 1e-3
 #: iterations on, for 183-255 iterations and 20-84 s of CPU, and none of them passed an
 #: iterate shorter than its start.
 RESTART_GIVE_UP = (10.0, 80)
-#: The free stage's first solve (and each ``free_starts`` start) is given up after ``count``
-#: consecutive iterates above a violation of ``level`` (``(level, count)``), as the first
-#: stage is (:data:`FIXED_GIVE_UP`); it is then restarted from its best nearly feasible
-#: iterate (:data:`FREE_RESTARTS`, under :data:`RESTART_GIVE_UP`) or handed on. It starts from
-#: the fixed allocation's optimum, feasible, and under
-#: :data:`planner.nlp.PASSAGE_THETA_MAX_FACT` its filter admits violations up to ~10 only
-#: outside the restoration phase. Measured (docs/mintime.md, third session of 2026-12-25):
-#: the two free stages of the ensembles that derailed (8 random waypoints seed 10: 250
-#: iterations, 57 s CPU; 16 waypoints with rotor rows seed 0: > 400 s, both through Ipopt's
-#: watchdog, since turned off by :data:`planner.nlp.PASSAGE_WATCHDOG_TRIGGER`) were cut
-#: after 170 and 83 iterations and their restarts converged (the same plan in 26 s; 9.0923 s
-#: in 91 s); on the 8-waypoint ensembles with and without rotor rows and 16 waypoints seeds
-#: 0-10 it never fired.
+#: A free-stage solve before any restart of that start (its first solve, each
+#: ``free_starts`` start, their re-centred and refined re-solves) is given up after
+#: ``count`` consecutive iterates above a violation of ``level`` (``(level, count)``), as
+#: the first stage is (:data:`FIXED_GIVE_UP`); it is then restarted from its best nearly
+#: feasible iterate (:data:`FREE_RESTARTS`, under :data:`RESTART_GIVE_UP`) or handed on.
+#: It starts from a feasible optimum, and under :data:`planner.nlp.PASSAGE_THETA_MAX_FACT`
+#: its filter admits violations up to ~10 only outside the restoration phase. Measured
+#: (docs/mintime.md, third session of 2026-12-25): the two free stages of the ensembles
+#: that derailed (8 random waypoints seed 10: 250 iterations, 57 s CPU; 16 waypoints with
+#: rotor rows seed 0: > 400 s, both through Ipopt's watchdog, since turned off by
+#: :data:`planner.nlp.PASSAGE_WATCHDOG_TRIGGER`) were cut after 170 and 83 iterations and
+#: their restarts converged (the same plan in 26 s; 9.0923 s in 91 s); on the 8-waypoint
+#: ensembles with and without rotor rows and 16 waypoints seeds 0-10 it never fired.
 FREE_GIVE_UP = (3.0, 20)
 
 

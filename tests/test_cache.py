@@ -28,8 +28,8 @@ def test_lru_cache_evicts_the_least_recently_used():
 def test_plans_with_a_small_solver_cache_are_the_same_and_free_their_solvers(monkeypatch):
     """With room for 1 solver (the 4-waypoint zig-zag builds 2: the fixed and the free
     passage times' structures) the plan is the same as with the cache's default room, and
-    the evicted solver is freed (measured before the bound: ~40 MB per solver, a process planning 8 random
-    8-waypoint missions grew 190 -> 554 MB)."""
+    the evicted solver is freed (measured before the bound: ~40 MB per solver, a process
+    planning 8 random 8-waypoint missions grew 190 -> 554 MB)."""
     m = scaling_mission(4)
     ref = plan(m, PlanOptions())
     monkeypatch.setattr(nlp._SOLVERS, "size", 1)
