@@ -124,9 +124,13 @@ def check_samples(samples: dict, lim: ResolvedLimits) -> dict:
     """
     from .limits import margins as table_margins
 
-    t = np.asarray(samples["t"])
+    return _worst(np.asarray(samples["t"]), table_margins(samples, lim))
+
+
+def _worst(t, margins: dict) -> dict:
+    """``{name: (least margin, its time)}`` of the margin arrays ``margins`` over times ``t``."""
     out = {}
-    for name, m in table_margins(samples, lim).items():
+    for name, m in margins.items():
         i = int(np.argmin(m))
         out[name] = (float(m[i]), float(t[i]))
     return out
@@ -168,10 +172,9 @@ def dense_check(fmap, traj, lim: ResolvedLimits, dt: float, chunk: int = DENSE_C
     """
     worst: dict = {}
     for t, ms in _dense_margins(fmap, traj, lim, dt, chunk):
-        for name, m in ms.items():
-            i = int(np.argmin(m))
-            if name not in worst or m[i] < worst[name][0]:
-                worst[name] = (float(m[i]), float(t[i]))
+        for name, v in _worst(t, ms).items():
+            if name not in worst or v[0] < worst[name][0]:
+                worst[name] = v
     return worst
 
 
