@@ -40,7 +40,8 @@ def refined_samples(pr, traj) -> np.ndarray:
     if t.size == 0:
         return np.zeros(0)
     n_sp = st.n_ctrl - st.degree                 # uniform knot spans of the clamped spline
-    failing = np.floor(t / traj.duration * n_sp)
+    # (a violation at t = T, the dense grid's last point, lies in the last span)
+    failing = np.minimum(np.floor(t / traj.duration * n_sp), n_sp - 1)
     spans = np.unique(np.clip(np.concatenate([failing + k for k in REFINE_NEIGHBOURS]),
                               0, n_sp - 1))
     grid = st.tau_colloc
@@ -50,11 +51,19 @@ def refined_samples(pr, traj) -> np.ndarray:
 
 #: Which re-solves start from the previous solve's multipliers (:func:`warm_multipliers`)
 #: with a warm-started solver (``planner.nlp.WARM_START_OPTIONS``): after a refinement of the
-#: sample grid (globally, or locally: "local"), and at the next stage of a free allocation
-#: (``planner.refine._stages``; off: measured, the free stage of a zig-zag of 8 took 55 ->
-#: 80..250 iterations, the polish of waypoints_3d 37 -> 52; an interior-point start near the
-#: old optimum does not pay when the optimum moves).
-WARM_START = {"refinement": True, "local": True, "stage": False}
+#: sample grid (globally, or locally: "local"), not at the next stage of a free allocation
+#: (``planner.refine._stages``; measured: the free stage of a zig-zag of 8 took 55 ->
+#: 80..250 iterations warm; an interior-point start near the old optimum does not pay when
+#: the optimum moves), and when the polish (the last stage: the same NLP with a tenth of the
+#: smoothness weight) started cold was given up: it is solved once more from the free
+#: stage's optimum, warm ("polish_restart", with :data:`LOCAL_WARM_HESSIANS`). Measured
+#: (docs/mintime.md, fourth session of 2026-12-25): on random 8-waypoint missions 6 of 20
+#: cold polishes (seeds 0-19; 4 of seeds 20-39) wandered off in the barrier's first steps and
+#: were given up after ~150 iterations, the free stage's plan handed on; warm each converges
+#: (plans 0.17-1.36 % shorter). Warm from the start instead the polishes were 0.65-0.76x the
+#: CPU, but some converged to a worse optimum next to the start that the cold one leaves
+#: (8 waypoints with rotor rows seed 9 +1.17 %, 16 waypoints seed 12 +0.79 %).
+WARM_START = {"refinement": True, "local": True, "stage": False, "polish_restart": True}
 #: ... and only for these Hessians. Measured (branch h-coarse, same process, docs/mintime.md):
 #: the L-BFGS re-solves after a refinement take 35 -> 15 iterations (x5/R), 46 -> 32 (obst/R),
 #: 134 -> 60 (rest_to_rest at 8 samples per span); the exact-Hessian ones 76 -> 76

@@ -17,8 +17,10 @@ only the ``d + 1 + (span count - 1)`` control points of that window: the Jacobia
 stay banded. On a window span the basis is written in the power basis of the local
 coordinate :math:`u = (\tau - a_j)/h_j \in [0, 1]` (:func:`span_polynomials`, exact to
 rounding), and the rows select the span with nested ``if_else`` (both sides of a knot agree
-to order ``d - 1``). When a solution puts some :math:`\tau_i` on its window's edge the
-caller re-centres the windows and solves again (:func:`at_window_edge`).
+to order ``d - 1``). The NLP builds them from one Function per window size with the
+spans' numbers an input (:func:`window_functions`, :func:`window_data`), its Jacobian and
+Hessian the next orders' basis rows. When a solution puts some :math:`\tau_i` on its
+window's edge the caller re-centres the windows and solves again (:func:`at_window_edge`).
 
 Ordering rows keep every segment at least :data:`MIN_SEGMENT_FRACTION` of its initial share.
 """
@@ -33,7 +35,9 @@ import numpy as np
 from .spline import basis_matrix
 
 __all__ = ["free_allocation", "passage_rows", "windows", "span_polynomials",
-           "passage_function", "window_bounds", "at_window_edge", "MIN_SEGMENT_FRACTION"]
+           "passage_function", "window_functions", "window_data", "WINDOW_ORDERS",
+           "window_bounds",
+           "at_window_edge", "MIN_SEGMENT_FRACTION"]
 
 #: Lower bound of a segment's normalised duration, as a fraction of its share in the initial
 #: allocation (keeps the passage times strictly ordered; never active at the measured optima).
@@ -88,7 +92,9 @@ def _span_polynomials_cached(knots: tuple, degree: int, j: int):
     h = b - a
     # Chebyshev points of the span: the power-basis fit is exact (degree d, d + 1 points)
     u = 0.5 - 0.5 * np.cos(np.pi * (np.arange(degree + 1) + 0.5) / (degree + 1))
-    B = basis_matrix(kn, degree, a + h * u, 0)[:, j:j + degree + 1]       # (pts, funcs)
+    # the span's d + 1 functions from their own knots (the same recursion, entry by entry,
+    # as on the whole knot vector, without its cost linear in the knot count)
+    B = basis_matrix(kn[j:j + 2 * degree + 2], degree, a + h * u, 0)     # (pts, funcs)
     V = np.vander(u, degree + 1, increasing=True)                         # (pts, powers)
     C = np.linalg.solve(V, B)                                             # (powers, funcs)
     return float(a), float(h), C
@@ -133,6 +139,79 @@ def passage_function(knots: tuple, degree: int, window: tuple, ncols: int) -> ca
                 expr = ca.if_else(tau < a + h, r, expr)
         outs.append(expr)
     return ca.Function("passage_rows", [tau, Pw], outs, ["tau", "Pw"], ["pos", "vel"])
+
+
+#: Tau-derivative orders of the basis carried by :func:`window_data` (rows: 0, 1; their
+#: Jacobian: 1, 2; the Hessian of the rows: 2, 3).
+WINDOW_ORDERS = 4
+
+
+def window_data(knots: tuple, degree: int, window: tuple) -> np.ndarray:
+    """The numbers of :func:`window_functions` for one window ``(j_lo, j_hi)``: per span
+    (a column) its left knot ``a``, right knot ``a + h``, width ``h`` and the power
+    coefficients of the basis and its first three tau-derivatives on it (row-major, as
+    :func:`span_polynomials` and :func:`_poly_rows`: ``(q C_q) / h`` per order)."""
+    cols = []
+    for j in range(window[0], window[1] + 1):
+        a, h, C = _span_polynomials_cached(knots, int(degree), int(j))
+        parts = [[a, a + h, h]]
+        for _ in range(WINDOW_ORDERS):
+            parts.append(C.ravel())
+            q = np.arange(1, C.shape[0])
+            C = (C[1:] * q[:, None]) / h
+        cols.append(np.concatenate(parts))
+    return np.array(cols).T
+
+
+@lru_cache(maxsize=64)
+def window_functions(spans: int, degree: int, ncols: int):
+    r"""SX Functions of the rows of a passage time over a window of ``spans`` knot spans,
+    the spans' numbers an input (:func:`window_data`), so one set serves every window of
+    that size in every structure (built once per process, 40 ms at 14 spans: the
+    linear-time build of :func:`planner.nlp_rows.linear_part`).
+
+    Variables ``z = (tau, vec Pw)`` (``Pw``: the window's ``m = spans + degree`` control
+    points of the ``ncols`` splines, column-major); rows ``w = (Pw^T R_0, Pw^T R_1)``
+    (``2 ncols``), where ``R_k(tau)`` is the window's row of the k-th tau-derivative of the
+    basis (the span holding tau selected as in :func:`passage_function`: the same values, bit
+    for bit). The rows being linear in ``Pw``, their derivatives are the next orders' rows:
+    :math:`\partial w / \partial \tau = (P_w^T R_1, P_w^T R_2)`, :math:`\partial
+    (P_w^T R_k)_c / \partial P_w[:, c] = R_k^T`, and the Hessian of :math:`\mu^T w` has
+    only the tau row and column: :math:`\mu_p^T P_w^T R_2 + \mu_v^T P_w^T R_3` and
+    :math:`\mu_{p,c} R_1 + \mu_{v,c} R_2`.
+    Returns ``(rows(z, D) -> w, jac(z, D) -> (w, dw/dz), hess(z, D, mu) -> d2(mu^T w)/dz2)``.
+    """
+    d1 = degree + 1
+    m = spans + degree
+    nz = 1 + m * ncols
+    z = ca.SX.sym("z", nz)
+    D = ca.SX.sym("D", 3 + sum((d1 - k) * d1 for k in range(WINDOW_ORDERS)), spans)
+    tau, Pw = z[0], ca.reshape(z[1:], m, ncols)
+    R = []
+    for k in range(WINDOW_ORDERS):
+        lo = 3 + sum((d1 - q) * d1 for q in range(k))
+        expr = None
+        for j in range(spans - 1, -1, -1):
+            a, b, h = D[0, j], D[1, j], D[2, j]
+            coeffs = ca.reshape(D[lo:lo + (d1 - k) * d1, j], d1, d1 - k)   # (funcs, powers)
+            u = (tau - a) / h
+            basis = ca.mtimes(coeffs, ca.vertcat(*[u ** q for q in range(d1 - k)]))
+            row = ca.vertcat(ca.SX(j, 1), basis, ca.SX(m - j - d1, 1))
+            expr = row if expr is None else ca.if_else(tau < b, row, expr)
+        R.append(expr)
+    rows = [ca.mtimes(Pw.T, r) for r in R]              # (ncols x 1) per order
+    w = ca.vertcat(rows[0], rows[1])
+    eye = ca.SX.eye(ncols)
+    jac = ca.vertcat(ca.horzcat(rows[1], ca.kron(eye, R[0].T)),
+                     ca.horzcat(rows[2], ca.kron(eye, R[1].T)))
+    mu = ca.SX.sym("mu", 2 * ncols)
+    mp, mv = mu[:ncols], mu[ncols:]
+    h_tt = ca.dot(mp, rows[2]) + ca.dot(mv, rows[3])
+    h_tp = ca.vec(ca.mtimes(R[1], mp.T) + ca.mtimes(R[2], mv.T))       # (m ncols), column-major
+    hess = ca.blockcat([[h_tt, h_tp.T], [h_tp, ca.SX(nz - 1, nz - 1)]])
+    return (ca.Function("window_rows", [z, D], [w], ["z", "D"], ["w"]),
+            ca.Function("window_jac", [z, D], [w, jac], ["z", "D"], ["w", "jac_w_z"]),
+            ca.Function("window_hess", [z, D, mu], [hess], ["z", "D", "mu"], ["hess"]))
 
 
 def passage_rows(st, P, cy, tau_p):

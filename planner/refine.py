@@ -234,6 +234,17 @@ RESTART_GIVE_UP = (10.0, 80)
 FREE_GIVE_UP = (3.0, 20)
 
 
+#: The polish's warm restart (``planner.grid.WARM_START["polish_restart"]``: after the cold
+#: polish was given up, from the free stage's optimum and multipliers) is given up after
+#: ``count`` consecutive iterates above a violation of ``level`` (``(level, count)``; the
+#: free stage's plan, or the best iterate, is then handed on). Measured on the traces of
+#: warm polishes of 16 random waypoints seeds 0-15 (docs/mintime.md, fourth session of
+#: 2026-12-25): the 14 that converged stayed above 3 for at most 11 iterates in a row; the 2
+#: that did not were above it from iterations 13-17 on until :data:`RESTART_GIVE_UP` cut
+#: them at 79 (1.5 s per iteration: 194 s CPU for seed 12; cut at 20, 15 s, the same plan).
+WARM_POLISH_GIVE_UP = (3.0, 20)
+
+
 def _restartable(x, s: float, tau_wp, s_prev: float) -> bool:
     """Whether a failed free stage's restart point ``x`` (its best nearly feasible iterate,
     else its last; time scale ``s``, allocation ``tau_wp``) is worth a restart: finite,
@@ -283,7 +294,11 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
     passage times free, warm-started from that optimum, then (``min_time``) a polish with the
     smaller smoothness weight :data:`POLISH_WEIGHT_FACTOR`. The windows are re-centred on the
     solution and the stage solved again while a passage time sits on a window edge (at most
-    :data:`MAX_RECENTRES` times). A first stage that fails (or is given up after a run of
+    :data:`MAX_RECENTRES` times; when such a re-solve fails, the converged solve before it
+    stands, ``stats["recentre_fallbacks"]``). A polish started cold that is given up is
+    solved once more, warm from the free stage's optimum (``planner.grid.WARM_START
+    ["polish_restart"]``, :data:`WARM_POLISH_GIVE_UP`, ``stats["polish_restarts"]``). A first
+    stage that fails (or is given up after a run of
     infeasible iterates, :data:`FIXED_GIVE_UP`) after passing a feasible iterate shorter
     than the guess starts again there (:data:`FIXED_RESTARTS`), a free stage likewise
     from its best iterate (:data:`FREE_RESTARTS`; also after a run of infeasible iterates,
@@ -310,13 +325,15 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
     fresh = True               # the solve is the stage's first (not a refinement, re-centring)
     pr, warm = prob, False
     prev = None                  # (solver, result, why) to warm-start the next solve from
+    recentred = None     # the converged solve before a re-centring: (pr, solution, res, sv)
     stats["allocation"] = "fixed"
     stats["allocation_stages"] = []
     while True:
         name, _, factor = stages[k]
         t0 = time.perf_counter()
         dual = (prev is not None and WARM_START[prev[2]]
-                and pr.structure.hessian in (LOCAL_WARM_HESSIANS if prev[2] == "local"
+                and pr.structure.hessian in (LOCAL_WARM_HESSIANS
+                                             if prev[2] in ("local", "polish_restart")
                                              else WARM_START_HESSIANS))
         sv, cached = get_solver(pr.structure, opts.print_level, opts.max_iter, opts.tol,
                                 progress is not None, dual)
@@ -332,11 +349,12 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
         res = solve_nlp(sv, inp, progress, POLISH_MAX_ITER if polish else None,
                         POLISH_MAX_VIOLATION if polish and not fresh else None,
                         RESTART_FEASIBLE,
-                        RESTART_GIVE_UP if (name == "free" and restarts) or polish
+                        WARM_POLISH_GIVE_UP if polish and fresh and dual
+                        else RESTART_GIVE_UP if (name == "free" and restarts) or polish
                         else FREE_GIVE_UP if name == "free"
                         else FIXED_GIVE_UP if not done and not fixed_s else None,
                         POLISH_FIRST_GAIN if polish and fresh else None)
-        fresh = False
+        was_fresh, fresh = fresh, False
         stats["iterations"] += res["iterations"]
         stats["solve_time_s"] += res["solve_time_s"]
         stats["refinements"] = refinement
@@ -346,6 +364,13 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
             tau_wp = np.concatenate([[0.0], split_passage(pr.structure, res["x"]), [1.0]])
         res["tau_wp"] = tau_wp
         warm = True
+        fell_back = res["status"] not in SUCCESS and recentred is not None
+        if fell_back:
+            # the re-solve after a re-centring failed: the stage's converged solve before it
+            # stands (a passage time on its window's edge), not a failed stage
+            pr, (P, cy, s, tau_wp), res, sv = recentred
+            stats["recentre_fallbacks"] = stats.get("recentre_fallbacks", 0) + 1
+        recentred = None
         if res["status"] not in SUCCESS:
             if not done:
                 x_b = res.get("best_x")
@@ -392,6 +417,13 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
                 pr = pr.with_passage(windows(pr.knots, pr.structure.degree, tau_wp))
                 restarts, restart_s = 0, 0.0
                 continue
+            if polish and was_fresh and not dual and WARM_START["polish_restart"]:
+                # the cold polish was given up: once more from the free stage's optimum, warm
+                # (its multipliers, a small barrier parameter; best_it keeps the cold one's)
+                pr, (P, cy, s, tau_wp), res_free, _, sv_free = done[-1]
+                prev, fresh = (sv_free, res_free, "polish_restart"), True
+                stats["polish_restarts"] = stats.get("polish_restarts", 0) + 1
+                continue
             out = _best_iterate(pr, name, best_it, done[-1][1][2], T0, res, stats)
             if out is not None:
                 return out
@@ -406,10 +438,12 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
               and best_it[2] > s * (1.0 + 1e-3)
               and (out := _best_iterate(pr, name, best_it, s, T0, res, stats)) is not None):
             return out       # a later start converged, but to a longer plan than an earlier's
-        elif pr.structure.passage and recentres < MAX_RECENTRES and at_window_edge(
-                pr.knots, pr.structure.degree, pr.structure.passage, tau_wp[1:-1]):
+        elif (not fell_back and pr.structure.passage and recentres < MAX_RECENTRES
+              and at_window_edge(pr.knots, pr.structure.degree, pr.structure.passage,
+                                 tau_wp[1:-1])):
             recentres += 1
             stats["passage_recentres"] = recentres
+            recentred = (pr, (P, cy, s, tau_wp), res, sv)
             pr = pr.with_passage(windows(pr.knots, pr.structure.degree, tau_wp))
             continue
         elif k + 1 < len(stages):

@@ -314,3 +314,17 @@ def test_free_stage_sensitivity_bad_arguments(capsys):
         with pytest.raises(SystemExit) as e:
             sens_main(argv)
         assert e.value.code == 2 and what in capsys.readouterr().err
+
+
+def test_passage_build_benchmark_compares_the_same_rows():
+    """benchmarks.passage_build on the smallest zig-zag: both formulations built and timed,
+    and they agree (the same polynomials in another summation order)."""
+    from benchmarks.passage_build import measure
+
+    r = measure(4)
+    assert r["rows"] > 0 and r["waypoints"] == 4
+    for key in ("expansion_s", "windows_cold_s", "windows_warm_s"):
+        assert math.isfinite(r[key]) and r[key] >= 0
+    assert all(_finite_positive(v) for v in r["jac_ms"] + r["hess_ms"])
+    assert r["rel_diff"]["g"] == 0.0
+    assert r["rel_diff"]["jac"] < 1e-12 and r["rel_diff"]["hess"] < 1e-12

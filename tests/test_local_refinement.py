@@ -79,6 +79,24 @@ def test_local_refinement_adds_rows_only_where_the_check_fails(monkeypatch):
     assert r.duration == pytest.approx(glob.duration, rel=2e-3)
 
 
+def test_a_violation_at_the_end_refines_the_last_span_and_its_neighbour(monkeypatch):
+    """A violation at t = T (the dense grid's last point) is in the last knot span: that
+    span and its left neighbour get the midpoints of their sample intervals (before the
+    fix, t = T mapped to a span past the end and the neighbour was left out)."""
+    from planner.nlp import Structure
+
+    st = Structure(degree=7, n_ctrl=12, n_colloc=2 * (12 - 7) + 1, n_interior=0, rows=(),
+                   smoothness_order=4, hessian="exact")
+    n_sp = st.n_ctrl - st.degree
+    pr = SimpleNamespace(structure=st, fmap=None, lim=None,
+                         opts=SimpleNamespace(dense_dt=0.005))
+    for t_bad, spans in ((2.0, {n_sp - 2, n_sp - 1}), (0.0, {0, 1}), (1.0, {1, 2, 3})):
+        monkeypatch.setattr(grid, "violation_times", lambda *a, t=t_bad: np.array([t]))
+        tau = grid.refined_samples(pr, SimpleNamespace(duration=2.0))
+        assert set(np.floor(tau * n_sp).astype(int).tolist()) == spans, t_bad
+        assert tau.size == 2 * len(spans)              # 2 sample intervals per span
+
+
 def test_warm_multipliers_on_a_locally_refined_grid_keep_the_densities():
     """Multipliers that are a density times the samples' spacing map to the same density
     times the new spacing (exact for a linear density), the integral kept."""

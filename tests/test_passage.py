@@ -20,6 +20,8 @@ from planner.passage import (
     free_allocation,
     passage_function,
     window_bounds,
+    window_data,
+    window_functions,
     windows,
 )
 from planner.solve import _yaw_values
@@ -61,6 +63,47 @@ def test_window_rows_equal_the_spline_basis():
                                        atol=VALUE_TOL)
             np.testing.assert_allclose(vel, basis_matrix(kn, d, [t], 1)[0] @ P, rtol=0,
                                        atol=DERIV_TOL)
+
+
+#: the window Functions' Jacobian and Hessian (analytic: the next orders' basis rows) against
+#: casadi's AD of their rows: the same polynomials, the derivative coefficients (q C_q / h)
+#: rounded once more than AD's chain (measured 2e-15 and 1.3e-14 of the largest entry)
+WINDOW_DERIV_RTOL = 1e-12
+
+
+def test_window_functions_equal_the_window_rows_and_their_ad_derivatives():
+    """planner.passage.window_functions (one Function per window size, the spans' numbers an
+    input): its rows are passage_function's bit for bit, on every span and at the knots; its
+    Jacobian and Hessian of mu^T w equal casadi's AD of those rows."""
+    import casadi as ca
+
+    d, n = 7, 38
+    kn = clamped_uniform_knots(n, d)
+    knt = tuple(float(v) for v in kn)
+    wins = windows(kn, d, [0.0, 0.2, 0.5, 0.7, 1.0])
+    rng = np.random.default_rng(4)
+    P = rng.normal(size=(n, 4))
+    for (a, b), lo, hi in zip(wins, *window_bounds(kn, d, wins), strict=True):
+        f = passage_function(knt, d, (a, b), 4)
+        F, JF, HF = window_functions(b - a + 1, d, 4)
+        D = ca.DM(window_data(knt, d, (a, b)))
+        zs = ca.SX.sym("z", JF.size1_in(0))
+        mus = ca.SX.sym("mu", 8)
+        w = F(zs, D)
+        ad = ca.Function("ad", [zs, mus], [ca.jacobian(w, zs), ca.hessian(ca.dot(mus, w), zs)[0]])
+        for t in np.concatenate([np.linspace(lo, hi, 23), kn[d + a:d + b + 2]]):
+            z = np.concatenate([[t], P[a:b + 1 + d].T.ravel()])
+            mu = rng.normal(size=8)
+            pos, vel = (np.array(v).ravel() for v in f(t, P[a:b + 1 + d]))
+            w_v, J_v = JF(z, D)
+            assert np.array_equal(np.array(w_v).ravel(), np.concatenate([pos, vel]))
+            assert np.array_equal(np.array(F(z, D)).ravel(), np.concatenate([pos, vel]))
+            J_ad, H_ad = (np.array(ca.densify(v)) for v in ad(z, mu))
+            for got, ref in ((np.array(ca.densify(J_v)), J_ad),
+                             (np.array(ca.densify(HF(z, D, mu))), H_ad)):
+                assert np.abs(ref).max() > 0
+                np.testing.assert_allclose(got, ref, rtol=0,
+                                           atol=WINDOW_DERIV_RTOL * np.abs(ref).max())
 
 
 def test_window_edge_detection():
@@ -176,6 +219,40 @@ def test_narrow_windows_are_recentred(monkeypatch, zigzag_plans):
     m, fixed, _ = zigzag_plans
     res = plan(m, PlanOptions())
     assert res.stats.get("passage_recentres", 0) >= 1
+    assert res.duration < 0.99 * fixed.duration
+    assert _met_at_times(res) < WAYPOINT_TOL
+
+
+def test_a_failed_resolve_after_a_recentring_keeps_the_converged_solve(monkeypatch,
+                                                                          zigzag_plans):
+    """When the re-solve after a re-centring fails, the stage's converged solve before it
+    stands (stats["recentre_fallbacks"]): no restart, no other start, no fall-back to an
+    earlier stage (before: the failure was taken for a failed stage; measured on 16 random
+    waypoints seed 3, 7.45 s in 1015 iterations against 7.37 s in 275)."""
+    from planner import passage
+
+    def narrow_fn(knots, degree, tau_wp):
+        return tuple((passage._span_of(knots, degree, t),) * 2 for t in np.asarray(tau_wp)[1:-1])
+
+    monkeypatch.setattr(solve_mod, "windows", narrow_fn)
+    seen = []
+
+    def recentred(sv, limits):
+        # the first solve whose windows moved from the previous solve's, same samples
+        st = sv.structure
+        prev = seen[-1] if seen else None
+        seen.append(st)
+        return (prev is not None and prev.passage and st.passage != prev.passage
+                and st.n_colloc == prev.n_colloc and st.extra_tau == prev.extra_tau
+                and sum(1 for a, b in zip(seen, seen[1:], strict=False)
+                        if a.passage and b.passage != a.passage) == 1)
+
+    _fail_solves(monkeypatch, recentred)
+    m, fixed, _ = zigzag_plans
+    res = plan(m, PlanOptions())
+    assert res.stats["recentre_fallbacks"] == 1
+    assert "free_restarts" not in res.stats and "free_starts" not in res.stats
+    assert res.stats["allocation"] == "free"
     assert res.duration < 0.99 * fixed.duration
     assert _met_at_times(res) < WAYPOINT_TOL
 
@@ -494,10 +571,12 @@ def test_free_stage_runs_without_ipopts_watchdog():
     (``planner.nlp.PASSAGE_WATCHDOG_TRIGGER``): on the random 8-waypoint mission seed 10 the
     watchdog's full step sent the free stage's first solve off its path, to Ipopt's 250
     iterations (57 s CPU; its restart then planned 3.5014 s); without it that solve converges
-    in ~136 iterations to the same plan. Tried: with the watchdog on the first row fails."""
+    in ~136 iterations. Tried: with the watchdog on the first row fails. (Its plan: 3.5014 s
+    while the cold polish was given up; 3.4755 s with the warm-started polish, fourth
+    session of 2026-12-25.)"""
     r = plan(random_zigzag(8, 10), PlanOptions(free_starts=0))
     assert r.stats["allocation_stages"][1][:2] == ("free", "Solve_Succeeded")
-    assert r.duration == pytest.approx(3.5014, abs=2e-4)
+    assert r.duration == pytest.approx(3.4755, abs=2e-4)
 
 
 def test_polish_first_solve_is_not_stopped_by_the_violation_cap(monkeypatch, zigzag_plans):
@@ -511,21 +590,26 @@ def test_polish_first_solve_is_not_stopped_by_the_violation_cap(monkeypatch, zig
     assert res.duration == pytest.approx(polished.duration, rel=1e-9)
 
 
-@pytest.mark.parametrize("limit,value", [("POLISH_MAX_ITER", 2),
-                                         ("RESTART_GIVE_UP", (1e-12, 2)),
-                                         ("POLISH_FIRST_GAIN", (2, 0.5))])
-def test_polish_budget_stops_it_and_hands_on_the_free_stage(monkeypatch, zigzag_plans, limit,
+@pytest.mark.parametrize("limits,value", [(("POLISH_MAX_ITER",), 2),
+                                          (("RESTART_GIVE_UP", "WARM_POLISH_GIVE_UP"),
+                                           (1e-12, 2)),
+                                          (("POLISH_FIRST_GAIN",), (2, 0.5))])
+def test_polish_budget_stops_it_and_hands_on_the_free_stage(monkeypatch, zigzag_plans, limits,
                                                             value):
     """The polish stops at its iteration budget, after a run of infeasible iterates or when
-    it has not gained by its deadline (here all made tiny) and the free stage's plan is returned:
-    longer than the polished one (2.6503 s against 2.6812 s, measured), through every
-    waypoint."""
+    it has not gained by its deadline (here all made tiny; the run's guard of its warm
+    restart too), is solved once more warm, stops again, and the free stage's plan is
+    returned: longer than the polished one (2.6503 s against 2.6812 s, measured), through
+    every waypoint."""
     m, _, polished = zigzag_plans
     assert [s[0] for s in polished.stats["allocation_stages"]] == ["fixed", "free", "polish"]
-    monkeypatch.setattr(solve_mod, limit, value)
+    for limit in limits:
+        monkeypatch.setattr(solve_mod, limit, value)
     res = plan(m, PlanOptions())
-    stage, status, iters = res.stats["allocation_stages"][-1]
-    assert stage == "polish" and status == "Maximum_Iterations_Exceeded" and iters <= 3
+    stages = res.stats["allocation_stages"]
+    assert [s[0] for s in stages] == ["fixed", "free", "polish", "polish"]
+    assert all(st == "Maximum_Iterations_Exceeded" and it <= 3 for _, st, it in stages[2:])
+    assert res.stats["polish_restarts"] == 1
     assert res.stats["allocation"] == "free (polish stage: Maximum_Iterations_Exceeded)"
     assert res.duration > polished.duration * 1.005
     assert _met_at_times(res) < WAYPOINT_TOL
@@ -533,10 +617,11 @@ def test_polish_budget_stops_it_and_hands_on_the_free_stage(monkeypatch, zigzag_
 
 @pytest.mark.parametrize("yaw", [False, True])
 def test_sx_linear_rows_equal_the_mx_formulation(yaw):
-    """planner.nlp_rows.linear_part with free passage times (SX rows, SX Jacobian and Hessian,
-    called from MX) against the same rows built in MX and differentiated by casadi's MX AD
-    (the formulation before): values, Jacobian and the Hessian of lam^T g at an arbitrary
-    point. Tolerance: both are the same polynomials in a different summation order."""
+    """planner.nlp_rows.linear_part with free passage times (the window Functions scattered
+    into the rows, their Jacobian and the Hessian by the chain rule) against the same rows
+    built in MX and differentiated by casadi's MX AD (the formulation before the SX one):
+    values, Jacobian and the Hessian of lam^T g at an arbitrary point. Tolerance: both are
+    the same polynomials in a different summation order."""
     import casadi as ca
 
     from planner.nlp import _layout

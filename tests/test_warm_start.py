@@ -69,3 +69,31 @@ def test_refinement_resolves_warm_to_the_same_plan(monkeypatch):
     assert warm.duration == pytest.approx(cold.duration, rel=1e-4)
     assert min(warm.stats["dense_check_margins"].values()) >= -PlanOptions().check_tol
     assert WARM_START_OPTIONS["warm_start_init_point"] == "yes"
+
+
+def test_a_given_up_polish_is_solved_again_warm(monkeypatch):
+    """A cold polish (the free allocation's last stage, a tenth of the smoothness weight)
+    that is given up is solved once more from the free stage's optimum and multipliers
+    (planner.grid.WARM_START["polish_restart"]). Measured on 8 random waypoints, seed 5
+    (docs/mintime.md, fourth session of 2026-12-25): the cold polish wandered off (objective
+    +2 % after 149 iterations) and was given up, the free stage's 4.0770 s plan handed on;
+    the warm one converges, 4.0623 s. Tried: with the restart off the last assertion fails."""
+    from benchmarks.ensemble_ab import random_zigzag
+
+    seen = []
+    real = refine.solve_nlp
+
+    def spy(sv, inp, *a, **k):
+        res = real(sv, inp, *a, **k)
+        seen.append((inp.lam_g0 is not None, res["status"]))
+        return res
+
+    monkeypatch.setattr(refine, "solve_nlp", spy)
+    res = plan(random_zigzag(8, 5, False), PlanOptions())
+    stages = [s for s, _, _ in res.stats["allocation_stages"]]
+    k = stages.index("polish")                  # (the fixed stage restarts once on seed 5)
+    assert len(seen) == len(stages) and stages[k - 1:k + 2] == ["free", "polish", "polish"]
+    assert [w for w, _ in seen[:k + 2]] == [False] * (k + 1) + [True]
+    assert seen[k][1] == "Maximum_Iterations_Exceeded" and seen[k + 1][1] == "Solve_Succeeded"
+    assert res.stats["polish_restarts"] == 1 and res.stats["allocation"] == "free"
+    assert res.duration < 4.07
