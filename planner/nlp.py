@@ -48,7 +48,7 @@ from .boundary import N_END_ROWS, YAW_ROW_ORDERS
 from .cache import LRUCache
 from .ipopt import ipopt_solver
 from .limits import n_parameters, row_names
-from .nlp_rows import linear_part
+from .nlp_rows import linear_part, repeated_rows_dm
 from .nlp_rows import sparse_dm as _sparse
 from .progress import ProgressCallback
 from .sample_functions import NLPSOL_OPTIONS
@@ -272,7 +272,7 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
     R = N * n_con
     jj, cc = np.meshgrid(np.arange(N), np.arange(n_con), indexing="ij")
     base = (cc + n_con * nz * jj).reshape(-1)       # vec(Jm) index of (con, z=0, j), (j, con)
-    E = ca.vertcat(*[_sparse(np.repeat(Bstack[k], n_con, axis=0)) for k in range(N_XD)])
+    E = ca.vertcat(*[repeated_rows_dm(Bstack[k], n_con) for k in range(N_XD)])
     vJ = ca.vec(Jm)
 
     def chain_product(zs):

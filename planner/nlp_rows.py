@@ -17,7 +17,7 @@ from .boundary import END_ORDERS, YAW_ROW_ORDERS
 from .cache import LRUCache
 from .passage import passage_rows, window_data, window_functions
 
-__all__ = ["linear_rows", "linear_part", "sparse_dm"]
+__all__ = ["linear_rows", "linear_part", "sparse_dm", "repeated_rows_dm"]
 
 
 def sparse_dm(A: np.ndarray) -> ca.DM:
@@ -32,6 +32,20 @@ def sparse_dm(A: np.ndarray) -> ca.DM:
     colind = np.concatenate([[0], np.cumsum(np.bincount(cols, minlength=A.shape[1]))])
     return ca.DM(ca.Sparsity(A.shape[0], A.shape[1], colind.tolist(), rows.tolist()),
                  A[rows, cols].tolist())
+
+
+def repeated_rows_dm(A: np.ndarray, reps: int) -> ca.DM:
+    """:func:`sparse_dm` of ``np.repeat(A, reps, axis=0)`` (every row ``reps`` times), from
+    the nonzeros of ``A`` without forming the repeated dense matrix (the samples' chain-rule
+    matrix of :func:`planner.nlp._build`: 0.48 s of each build at 64 waypoints)."""
+    A = np.asarray(A, dtype=float)
+    cols, rows = np.nonzero(A.T)                 # column-major, rows ascending per column
+    vals = A[rows, cols]
+    rows_r = (rows[:, None] * reps + np.arange(reps)[None, :]).reshape(-1)
+    cols_r = np.repeat(cols, reps)
+    colind = np.concatenate([[0], np.cumsum(np.bincount(cols_r, minlength=A.shape[1]))])
+    return ca.DM(ca.Sparsity(A.shape[0] * reps, A.shape[1], colind.tolist(), rows_r.tolist()),
+                 np.repeat(vals, reps).tolist())
 
 
 def linear_rows(st, x, p, p_layout: dict, B0, B1, wp_rows=None):

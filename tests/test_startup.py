@@ -34,6 +34,21 @@ def test_sparse_dm_keeps_the_structural_zeros():
         assert np.array_equal(np.array(dm), M)
 
 
+def test_repeated_rows_dm_is_the_sparse_dm_of_the_repeated_matrix():
+    """planner.nlp_rows.repeated_rows_dm(A, r): the same structure and values, bit for bit,
+    as sparse_dm(np.repeat(A, r, axis=0)) (the samples' chain-rule matrix of the NLP build),
+    on a random sparse matrix, an all-zero one and a one-row one."""
+    from planner.nlp_rows import repeated_rows_dm, sparse_dm
+
+    rng = np.random.default_rng(1)
+    A = rng.normal(size=(7, 11)) * (rng.uniform(size=(7, 11)) < 0.4)
+    for M in (A, np.zeros((3, 4)), A[:1]):
+        for reps in (1, 3):
+            a, b = sparse_dm(np.repeat(M, reps, axis=0)), repeated_rows_dm(M, reps)
+            assert a.sparsity() == b.sparsity()
+            assert np.array_equal(np.array(a.nonzeros()), np.array(b.nonzeros()))
+
+
 def _no_heavy_imports(code: str) -> None:
     """Run ``code`` in a fresh interpreter, then assert that it imported none of HEAVY."""
     code += ("\nimport sys\n"
