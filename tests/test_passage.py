@@ -572,8 +572,8 @@ def test_free_stage_runs_without_ipopts_watchdog():
     watchdog's full step sent the free stage's first solve off its path, to Ipopt's 250
     iterations (57 s CPU; its restart then planned 3.5014 s); without it that solve converges
     in ~136 iterations. Tried: with the watchdog on the first row fails. (Its plan: 3.5014 s
-    while the cold polish was given up; 3.4755 s with the warm-started polish, fourth
-    session of 2026-12-25.)"""
+    while the cold polish was given up; 3.4755 s since a given-up polish is solved again
+    warm, fourth session of 2026-12-25.)"""
     r = plan(random_zigzag(8, 10), PlanOptions(free_starts=0))
     assert r.stats["allocation_stages"][1][:2] == ("free", "Solve_Succeeded")
     assert r.duration == pytest.approx(3.4755, abs=2e-4)
