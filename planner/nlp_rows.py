@@ -20,6 +20,13 @@ from .passage import passage_rows, window_data, window_functions
 __all__ = ["linear_rows", "linear_part", "sparse_dm", "repeated_rows_dm"]
 
 
+def _column_major_dm(shape, rows, cols, vals) -> ca.DM:
+    """DM of the given nonzeros, listed column by column with rows ascending."""
+    colind = np.concatenate([[0], np.cumsum(np.bincount(cols, minlength=shape[1]))])
+    return ca.DM(ca.Sparsity(shape[0], shape[1], colind.tolist(), rows.tolist()),
+                 vals.tolist())
+
+
 def sparse_dm(A: np.ndarray) -> ca.DM:
     """DM with structural zeros where ``A`` is exactly 0 (B-spline bases have local support).
 
@@ -29,9 +36,7 @@ def sparse_dm(A: np.ndarray) -> ca.DM:
     """
     A = np.asarray(A, dtype=float)
     cols, rows = np.nonzero(A.T)                 # column-major: by column, rows ascending
-    colind = np.concatenate([[0], np.cumsum(np.bincount(cols, minlength=A.shape[1]))])
-    return ca.DM(ca.Sparsity(A.shape[0], A.shape[1], colind.tolist(), rows.tolist()),
-                 A[rows, cols].tolist())
+    return _column_major_dm(A.shape, rows, cols, A[rows, cols])
 
 
 def repeated_rows_dm(A: np.ndarray, reps: int) -> ca.DM:
@@ -40,12 +45,9 @@ def repeated_rows_dm(A: np.ndarray, reps: int) -> ca.DM:
     matrix of :func:`planner.nlp._build`: 0.48 s of each build at 64 waypoints)."""
     A = np.asarray(A, dtype=float)
     cols, rows = np.nonzero(A.T)                 # column-major, rows ascending per column
-    vals = A[rows, cols]
     rows_r = (rows[:, None] * reps + np.arange(reps)[None, :]).reshape(-1)
-    cols_r = np.repeat(cols, reps)
-    colind = np.concatenate([[0], np.cumsum(np.bincount(cols_r, minlength=A.shape[1]))])
-    return ca.DM(ca.Sparsity(A.shape[0] * reps, A.shape[1], colind.tolist(), rows_r.tolist()),
-                 np.repeat(vals, reps).tolist())
+    return _column_major_dm((A.shape[0] * reps, A.shape[1]), rows_r, np.repeat(cols, reps),
+                            np.repeat(A[rows, cols], reps))
 
 
 def linear_rows(st, x, p, p_layout: dict, B0, B1, wp_rows=None):

@@ -107,11 +107,16 @@ def span_polynomials(knots, degree: int, j: int):
                                     int(j))
 
 
+def _derivative_coefficients(C: np.ndarray, h: float) -> np.ndarray:
+    """Power coefficients of the tau-derivative of ``sum_p C[p] u^p``, ``u = (tau - a)/h``."""
+    p = np.arange(1, C.shape[0])
+    return (C[1:] * p[:, None]) / h
+
+
 def _poly_rows(C: np.ndarray, u, h: float, Pw, k: int):
     """Row ``d^k/dtau^k B(tau) Pw`` on one span from its power coefficients (k = 0 or 1)."""
     if k == 1:
-        p = np.arange(1, C.shape[0])
-        C = (C[1:] * p[:, None]) / h
+        C = _derivative_coefficients(C, h)
     coeffs = ca.DM(C.T)                       # (funcs, powers)
     powers = ca.vertcat(*[u ** q for q in range(C.shape[0])])
     basis = ca.mtimes(coeffs, powers)         # (funcs, 1)
@@ -150,15 +155,14 @@ def window_data(knots: tuple, degree: int, window: tuple) -> np.ndarray:
     """The numbers of :func:`window_functions` for one window ``(j_lo, j_hi)``: per span
     (a column) its left knot ``a``, right knot ``a + h``, width ``h`` and the power
     coefficients of the basis and its first three tau-derivatives on it (row-major, as
-    :func:`span_polynomials` and :func:`_poly_rows`: ``(q C_q) / h`` per order)."""
+    :func:`span_polynomials`, then :func:`_derivative_coefficients` per order)."""
     cols = []
     for j in range(window[0], window[1] + 1):
         a, h, C = _span_polynomials_cached(knots, int(degree), int(j))
         parts = [[a, a + h, h]]
         for _ in range(WINDOW_ORDERS):
             parts.append(C.ravel())
-            q = np.arange(1, C.shape[0])
-            C = (C[1:] * q[:, None]) / h
+            C = _derivative_coefficients(C, h)
         cols.append(np.concatenate(parts))
     return np.array(cols).T
 
