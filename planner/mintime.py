@@ -4,12 +4,18 @@ global-time-scale NLP cascade; and ``min_time`` with fixed interior waypoint tim
 from __future__ import annotations
 
 import math
-import time
 
-from .nlp import get_solver
 from .options import PlanOptions
+from .spline import derivative_gram
 
 __all__ = ["_min_time_cascade", "_min_time_with_times", "_min_time_attempts"]
+
+
+def _gram(prob):
+    """The smoothness Gram matrix of ``prob``'s spline (``planner.nlp._Solver.gram``'s
+    numbers, without building a solver)."""
+    st = prob.structure
+    return derivative_gram(prob.knots, st.degree, st.smoothness_order)
 
 
 def _solve_mod():
@@ -81,13 +87,13 @@ def _min_time_cascade(prob0, mission, opts, lim, T_lo, progress, stats):
             return out
     for hessian, o in _min_time_attempts(mission, opts):
         prob = _solve_mod()._Problem(mission, o, lim, o.samples_per_span, hessian)
-        t0 = time.perf_counter()
-        sv, cached = get_solver(prob.structure, o.print_level, o.max_iter, o.tol)
-        stats["setup_time_s"] += 0.0 if cached else time.perf_counter() - t0
-        T, P, tau_wp = _solve_mod()._guess_duration(prob, sv.gram, T_lo)
+        T, P, tau_wp = _solve_mod()._guess_duration(prob, _gram(prob), T_lo)
         T *= o.duration_guess_factor
-        traj, margins, res = _solve_mod()._solve_allocation(prob, "min_time", T, P, tau_wp, False,
-                                               progress, stats)
+        # the fixed allocation's waypoint rows on their knot spans (sparse: a dense row per
+        # waypoint made the first stage's KKT factorisation superlinear in the waypoints)
+        traj, margins, res = _solve_mod()._solve_allocation(prob.with_waypoints_at(tau_wp),
+                                                            "min_time", T, P, tau_wp, False,
+                                                            progress, stats)
         tried.append(f"{hessian}/ctrl{o.ctrl_per_segment}: {res['status']}")
         out = (traj, margins, res, res.get("tau_wp", tau_wp))
         if traj is not None:
@@ -102,10 +108,7 @@ def _free_durations(mission, opts, lim, T_lo, progress, stats, tried):
     from .segsolve import plan_min_time_segments
 
     prob = _solve_mod()._Problem(mission, opts, lim, opts.samples_per_span, "exact")
-    t0 = time.perf_counter()
-    sv, cached = get_solver(prob.structure, opts.print_level, opts.max_iter, opts.tol)
-    stats["setup_time_s"] += 0.0 if cached else time.perf_counter() - t0
-    T, P, tau_wp = _solve_mod()._guess_duration(prob, sv.gram, T_lo)
+    T, P, tau_wp = _solve_mod()._guess_duration(prob, _gram(prob), T_lo)
     out = plan_min_time_segments(prob, P, T * opts.duration_guess_factor, tau_wp, progress,
                                  stats)
     tried.append(f"segments/ctrl{opts.ctrl_per_segment}: {out[2]['status']}")

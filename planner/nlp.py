@@ -115,6 +115,12 @@ _IPOPT_BASE = {
     # plans (branch h-coarse, docs/mintime.md "h-coarse"): rest_to_rest with rotor rows
     # 1.43-1.91 -> 1.01-1.15 s CPU, the same 33 iterations and duration (1.868815 s)
     "limited_memory_aug_solver": "extended",
+    # MUMPS's approximate minimum fill ordering at every size: its automatic choice
+    # (ICNTL(7) = 7) is the same AMF up to ~10^4 KKT rows (16 zig-zag waypoints: the same
+    # iterations) and PORD above, whose factorisations cost 1.5-2x (zig-zag 32 / 64 first
+    # stage: 40 -> 14 / 64 -> 34 ms per factorisation; docs/mintime.md, fifth session of
+    # 2026-12-25)
+    "mumps_pivot_order": 2,
 }
 
 
@@ -144,6 +150,12 @@ class Structure:
     #: samples in tau added to the uniform grid of ``n_colloc`` (a local refinement after a
     #: failed dense check, :func:`planner.grid.refined_samples`); sorted, none on the grid
     extra_tau: tuple = ()
+    #: fixed passage times only: the knot span of each interior waypoint
+    #: (:func:`planner.passage.waypoint_support`), so that its rows involve the ``d + 1``
+    #: control points nonzero there; ``()``: the parametric rows ``Wpos P`` are dense
+    #: (every control point), which made the KKT factorisation superlinear (docs/mintime.md,
+    #: fifth session of 2026-12-25)
+    wp_support: tuple = ()
 
     @property
     def i_s(self) -> int:

@@ -89,8 +89,8 @@ def linear_rows(st, x, p, p_layout: dict, B0, B1, wp_rows=None):
         add("wp_pos", wp_pos)
         add("wp_vel", wp_vel * c)
     elif nI:
-        Wpos = ca.reshape(p[p_layout["Wpos"]], nI, n)
-        Wvel = ca.reshape(p[p_layout["Wvel"]], nI, n)
+        Wpos = _waypoint_matrix(p[p_layout["Wpos"]], nI, n, st.wp_support, st.degree)
+        Wvel = _waypoint_matrix(p[p_layout["Wvel"]], nI, n, st.wp_support, st.degree)
         add("wp_pos", ca.vec(ca.mtimes(Wpos, P).T))
         add("wp_vel", ca.vec(ca.mtimes(Wvel, P).T) * c)
     if st.yaw:
@@ -108,6 +108,21 @@ def linear_rows(st, x, p, p_layout: dict, B0, B1, wp_rows=None):
         add("wp_order", ca.diff(ca.vertcat(0.0, tau_p, 1.0)))
 
     return ca.vertcat(*g_parts), sizes
+
+
+def _waypoint_matrix(w, nI: int, n: int, support: tuple, degree: int):
+    """The parametric basis rows ``nI x n`` of the interior waypoints (fixed passage times),
+    restricted to the ``degree + 1`` control points of each waypoint's knot span ``support``
+    (:func:`planner.passage.waypoint_support`) when given: rows of ``d + 1`` nonzeros instead
+    of ``n``, so the KKT matrix stays banded (dense rows made its factorisation superlinear
+    in the waypoints)."""
+    W = ca.reshape(w, nI, n)
+    if not support:
+        return W
+    width = degree + 1
+    rows = np.repeat(np.arange(nI), width)
+    cols = (np.asarray(support, dtype=np.int64)[:, None] + np.arange(width)[None, :]).ravel()
+    return ca.project(W, ca.Sparsity.triplet(nI, n, rows.tolist(), cols.tolist()))
 
 
 #: The Functions of the non-sample rows with free passage times, by the structure without

@@ -37,7 +37,7 @@ from .spline import basis_matrix
 __all__ = ["free_allocation", "passage_rows", "windows", "span_polynomials",
            "passage_function", "window_functions", "window_data", "WINDOW_ORDERS",
            "window_bounds",
-           "at_window_edge", "MIN_SEGMENT_FRACTION"]
+           "at_window_edge", "waypoint_support", "MIN_SEGMENT_FRACTION"]
 
 #: Lower bound of a segment's normalised duration, as a fraction of its share in the initial
 #: allocation (keeps the passage times strictly ordered; never active at the measured optima).
@@ -49,6 +49,14 @@ def _span_of(knots: np.ndarray, degree: int, tau: float) -> int:
     n = knots.size - degree - 1
     j = int(np.searchsorted(knots, tau, side="right")) - 1 - degree
     return min(max(j, 0), n - degree - 1)
+
+
+def waypoint_support(knots, degree: int, tau_wp) -> tuple:
+    """Knot span ``j`` of every interior waypoint of the allocation ``tau_wp`` (its basis
+    rows are nonzero on the control points ``j .. j + degree`` only): the structure of the
+    waypoint rows with fixed passage times (``Structure.wp_support``)."""
+    knots = np.asarray(knots, dtype=float)
+    return tuple(_span_of(knots, degree, float(t)) for t in np.asarray(tau_wp)[1:-1])
 
 
 def windows(knots, degree: int, tau_wp) -> tuple:

@@ -30,7 +30,7 @@ from .grid import (
 )
 from .limits import row_parameters
 from .nlp import PLAN_EQUALITY_TOL, NLPInput, get_solver, join_x, solve_nlp, split_passage, split_x
-from .passage import MIN_SEGMENT_FRACTION, at_window_edge, window_bounds, windows
+from .passage import MIN_SEGMENT_FRACTION, at_window_edge, waypoint_support, window_bounds, windows
 from .spline import basis_matrix, yaw_profile
 from .yaw_joint import yaw_bounds, yaw_guess
 
@@ -64,6 +64,8 @@ def _nlp_input(prob, sv, P, T0, tau_wp, mode, fixed_s: bool, gram, weight_factor
     nI = st.n_interior
     Wpos = np.array([basis_matrix(kn, d, [tau_wp[i]], 0)[0] for i in range(1, nI + 1)])
     Wvel = np.array([basis_matrix(kn, d, [tau_wp[i]], 1)[0] for i in range(1, nI + 1)])
+    if st.wp_support and st.wp_support != waypoint_support(kn, d, tau_wp):
+        raise ValueError(f"waypoint spans {st.wp_support} are not those of tau = {tau_wp}")
     if nI:
         lb.append(prob.pos[1:-1].reshape(-1))
         ub.append(prob.pos[1:-1].reshape(-1))

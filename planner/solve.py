@@ -32,7 +32,7 @@ from .limits import active_rows
 from .mintime import _min_time_cascade, _min_time_with_times  # noqa: E402
 from .nlp import N_XD, Structure
 from .options import PlanOptions
-from .passage import free_allocation
+from .passage import free_allocation, waypoint_support
 from .prechecks import _min_duration_bound, _prechecks
 from .refine import INFEASIBLE, SUCCESS, _solve_allocation, margins_ok
 from .result import PlanResult
@@ -135,7 +135,8 @@ class _Problem:
     """Everything about one mission and one structure needed for guesses and bounds."""
 
     def __init__(self, mission, opts: PlanOptions, lim: ResolvedLimits, samples_per_span,
-                 hessian: str = "lbfgs", passage: tuple = (), extra_tau: tuple = ()):
+                 hessian: str = "lbfgs", passage: tuple = (), extra_tau: tuple = (),
+                 wp_support: tuple = ()):
         opts = opts.resolved(mission)
         if samples_per_span is None:
             samples_per_span = opts.samples_per_span
@@ -157,7 +158,8 @@ class _Problem:
             n_colloc=samples_per_span * (n_ctrl - opts.degree) + 1, n_interior=K - 2,
             rows=active_rows(lim),
             smoothness_order=int(mission.objective.smoothness_order), hessian=h, yaw=yaw,
-            passage=tuple(passage), extra_tau=tuple(extra_tau))
+            passage=tuple(passage), extra_tau=tuple(extra_tau),
+            wp_support=() if passage else tuple(wp_support))
         self.knots = self.structure.knots
         self._end_rows = None            # basis rows of the end conditions (equality_rows)
         self.yaw = _yaw_values(mission)
@@ -166,13 +168,23 @@ class _Problem:
     def with_samples(self, samples_per_span):
         """The same problem on the uniform grid of ``samples_per_span`` (no added samples)."""
         return _Problem(self.mission, self.opts, self.lim, samples_per_span, self.hessian,
-                        self.structure.passage)
+                        self.structure.passage, wp_support=self.structure.wp_support)
 
     def with_extra_samples(self, tau):
         """The same problem with the samples ``tau`` added to its grid (a local refinement)."""
         extra = np.concatenate([self.structure.extra_tau, np.asarray(tau, dtype=float)])
         return _Problem(self.mission, self.opts, self.lim, self.samples_per_span,
-                        self.hessian, self.structure.passage, tuple(np.sort(extra).tolist()))
+                        self.hessian, self.structure.passage, tuple(np.sort(extra).tolist()),
+                        self.structure.wp_support)
+
+    def with_waypoints_at(self, tau_wp):
+        """The same problem with its fixed waypoint rows on the knot spans of the allocation
+        ``tau_wp`` (``Structure.wp_support``; sparse rows); itself with free passage times."""
+        if self.structure.passage or not self.structure.n_interior:
+            return self
+        return _Problem(self.mission, self.opts, self.lim, self.samples_per_span,
+                        self.hessian, (), self.structure.extra_tau,
+                        waypoint_support(self.knots, self.structure.degree, tau_wp))
 
     def with_passage(self, wins):
         """The same problem with the free passage times of the windows ``wins``
@@ -392,8 +404,8 @@ def plan(mission, options: PlanOptions | None = None, *, progress=None) -> PlanR
         tau_wp = _allocation(pos, times, T)
         P = prob.min_snap(tau_wp, T, gram)
         P, _ = prob.detours(P, T, tau_wp, gram)
-        traj, margins, res = _solve_allocation(prob, "fixed_time", T, P, tau_wp, True,
-                                               progress, stats)
+        traj, margins, res = _solve_allocation(prob.with_waypoints_at(tau_wp), "fixed_time",
+                                               T, P, tau_wp, True, progress, stats)
         tau_wp = res.get("tau_wp", tau_wp)
     elif not interior_times:
         traj, margins, res, tau_wp = _min_time_cascade(prob, mission, opts, lim, T_lo,
