@@ -55,7 +55,7 @@ from .sample_functions import NLPSOL_OPTIONS
 from .sample_functions import point_function as _point_function
 from .sample_functions import point_hessian as _point_hessian
 from .sample_hessian import IZ_C, N_YD, NZ_LOAD, SampleHessian
-from .spline import basis_matrix, clamped_uniform_knots, derivative_gram
+from .spline import basis_matrix, clamped_uniform_knots, derivative_gram, shared_basis_stack
 
 __all__ = ["Structure", "get_solver", "solve_nlp", "ProgressCallback", "split_x", "join_x",
            "split_passage"]
@@ -115,11 +115,8 @@ _IPOPT_BASE = {
     # plans (branch h-coarse, docs/mintime.md "h-coarse"): rest_to_rest with rotor rows
     # 1.43-1.91 -> 1.01-1.15 s CPU, the same 33 iterations and duration (1.868815 s)
     "limited_memory_aug_solver": "extended",
-    # MUMPS's approximate minimum fill ordering at every size: its automatic choice
-    # (ICNTL(7) = 7) is the same AMF up to ~10^4 KKT rows (16 zig-zag waypoints: the same
-    # iterations) and PORD above, whose factorisations cost 1.5-2x (zig-zag 32 / 64 first
-    # stage: 40 -> 14 / 64 -> 34 ms per factorisation; docs/mintime.md, fifth session of
-    # 2026-12-25)
+    # AMF at every size: MUMPS's own choice up to ~1e4 KKT rows, then PORD, 1.5-2.9x slower
+    # per factorisation (zig-zag 32 / 64; docs/mintime.md, fifth session of 2026-12-25)
     "mumps_pivot_order": 2,
 }
 
@@ -150,11 +147,8 @@ class Structure:
     #: samples in tau added to the uniform grid of ``n_colloc`` (a local refinement after a
     #: failed dense check, :func:`planner.grid.refined_samples`); sorted, none on the grid
     extra_tau: tuple = ()
-    #: fixed passage times only: the knot span of each interior waypoint
-    #: (:func:`planner.passage.waypoint_support`), so that its rows involve the ``d + 1``
-    #: control points nonzero there; ``()``: the parametric rows ``Wpos P`` are dense
-    #: (every control point), which made the KKT factorisation superlinear (docs/mintime.md,
-    #: fifth session of 2026-12-25)
+    #: fixed passage times: each interior waypoint's knot span (its rows on the ``d + 1``
+    #: control points there, :func:`planner.passage.waypoint_support`); ``()``: dense rows
     wp_support: tuple = ()
 
     @property
@@ -205,7 +199,6 @@ class _Solver:
     gram: np.ndarray
     B0: np.ndarray       # (7, n) basis derivative rows at tau = 0
     B1: np.ndarray       # (7, n) at tau = 1
-    Bstack: np.ndarray   # (7, N, n) basis at collocation samples
     callback: object = None
     hess_cb: object = None
 
@@ -224,7 +217,7 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
     n, N, d = st.n_ctrl, st.n_samples, st.degree
     knots = st.knots
     tau = st.tau_colloc
-    Bstack = np.stack([basis_matrix(knots, d, tau, k) for k in range(N_XD)])   # (7, N, n)
+    Bstack = shared_basis_stack(knots, d, tau)                           # (7, N, n)
     B0 = np.vstack([basis_matrix(knots, d, [0.0], k) for k in range(N_XD)])
     B1 = np.vstack([basis_matrix(knots, d, [1.0], k) for k in range(N_XD)])
     G = derivative_gram(knots, d, st.smoothness_order)
@@ -356,7 +349,7 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
         opts["iteration_callback_ignore_errors"] = True
     solver = ipopt_solver("slung_plan", {"x": x, "p": p, "f": J, "g": g}, opts)
     sv = _Solver(st, solver, st.n_x, n_p, g.numel(), g_blocks, p_layout,
-                 time.perf_counter() - t0, G, B0, B1, Bstack)
+                 time.perf_counter() - t0, G, B0, B1)
     sv.hess_cb = hess_cb          # keep the Python callback alive as long as the solver
     return sv
 

@@ -23,7 +23,10 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["clamped_uniform_knots", "basis_matrix", "basis_stack", "derivative_gram",
+from .cache import LRUCache
+
+__all__ = ["clamped_uniform_knots", "basis_matrix", "basis_stack", "shared_basis_stack",
+           "derivative_gram",
            "bspline_eval", "deboor_derivatives", "distinct_sorted", "yaw_profile"]
 
 
@@ -121,6 +124,25 @@ def _basis_derivative(knots: np.ndarray, p: int, tau: np.ndarray, k: int) -> np.
 def basis_stack(knots: np.ndarray, degree: int, tau, n_derivs: int = 7) -> np.ndarray:
     """All basis derivatives 0..n_derivs-1 at ``tau``: shape (n_derivs, N, n_ctrl)."""
     return np.stack([basis_matrix(knots, degree, tau, k) for k in range(n_derivs)])
+
+
+#: The stacks of the last sample grids (:func:`shared_basis_stack`): a plan's first, free
+#: and polish stages share one grid (3 of the 5 NLP builds at 64 zig-zag waypoints: 1.1 s
+#: each).
+_STACKS = LRUCache(2)
+
+
+def shared_basis_stack(knots: np.ndarray, degree: int, tau: np.ndarray) -> np.ndarray:
+    """:func:`basis_stack` of the derivatives 0..6, read-only and shared by the callers with
+    the same knots, degree and samples (:data:`_STACKS`)."""
+    knots, tau = np.asarray(knots, dtype=float), np.asarray(tau, dtype=float)
+    key = (knots.tobytes(), int(degree), tau.tobytes())
+    B = _STACKS.hit(key)
+    if B is None:
+        B = basis_stack(knots, degree, tau)
+        B.setflags(write=False)
+        B = _STACKS.put(key, B)
+    return B
 
 
 def bspline_eval(knots, degree, ctrl, tau, n_derivs: int = 7) -> np.ndarray:
@@ -227,8 +249,16 @@ def derivative_gram(knots: np.ndarray, degree: int, order: int) -> np.ndarray:
     Exact (Gauss-Legendre with ``degree - order + 1`` nodes per knot span integrates the
     degree ``2 (degree - order)`` products exactly). Then
     :math:`\int_0^T \|x_L^{(r)}\|^2 dt = T^{1-2r}\,\mathrm{tr}(P^T G P)`.
+    Computed once per knot vector, degree and order (the last 8; a copy is returned): every
+    NLP of a plan and its guess use the same ones (0.7 s each at 64 waypoints).
     """
     knots = np.asarray(knots, dtype=float)
+    return _derivative_gram(knots.tobytes(), int(degree), int(order)).copy()
+
+
+@lru_cache(maxsize=8)
+def _derivative_gram(knots_bytes: bytes, degree: int, order: int) -> np.ndarray:
+    knots = np.frombuffer(knots_bytes, dtype=float)
     n = knots.size - degree - 1
     if order > degree:
         return np.zeros((n, n))

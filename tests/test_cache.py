@@ -35,6 +35,7 @@ def test_plans_with_a_small_solver_cache_are_the_same_and_free_their_solvers(mon
     monkeypatch.setattr(nlp._SOLVERS, "size", 1)
     monkeypatch.setattr(nlp_rows._LINEAR, "size", 1)
     nlp._SOLVERS.clear()
+    nlp_rows._LINEAR.clear()             # (entries of earlier tests are evicted on a put only)
     built = []
     real = nlp._build
 

@@ -11,6 +11,7 @@ from dynamics.errors import TrajectoryFileError
 from planner.spline import (
     DEBOOR_CHUNK,
     basis_matrix,
+    basis_stack,
     bspline_eval,
     clamped_uniform_knots,
     deboor_derivatives,
@@ -256,3 +257,25 @@ def test_distinct_sorted_is_np_unique():
     for a in (rng.integers(0, 5, 50).astype(float), np.array([]), np.array([0.0, -0.0, 1.0]),
               np.r_[np.linspace(0, 1, 201), np.linspace(0, 1, 88)]):
         assert _same_bits(distinct_sorted(a), np.unique(a))
+
+
+def test_gram_and_basis_stack_are_computed_once_per_grid():
+    """derivative_gram and shared_basis_stack are cached (every NLP build of a plan asks for
+    the same ones): equal to the direct computation, the Gram a fresh copy each time (a
+    caller may change it), the stack one read-only array shared by its callers."""
+    from planner.spline import _derivative_gram, shared_basis_stack
+
+    knots = clamped_uniform_knots(19, DEG)
+    tau = np.linspace(0.0, 1.0, 37)
+    G1 = derivative_gram(knots, DEG, 4)
+    hits = _derivative_gram.cache_info().hits
+    G2 = derivative_gram(knots, DEG, 4)
+    assert _derivative_gram.cache_info().hits == hits + 1
+    np.testing.assert_array_equal(G1, G2)
+    G1[0, 0] += 1.0
+    np.testing.assert_array_equal(derivative_gram(knots, DEG, 4), G2)
+    S = shared_basis_stack(knots, DEG, tau)
+    np.testing.assert_array_equal(S, basis_stack(knots, DEG, tau))
+    assert S.shape == (7, tau.size, 19) and not S.flags.writeable
+    assert shared_basis_stack(knots.copy(), DEG, tau.copy()) is S
+    assert shared_basis_stack(knots, DEG, tau[:-1]) is not S
