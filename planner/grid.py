@@ -64,6 +64,14 @@ def refined_samples(pr, traj) -> np.ndarray:
 #: CPU, but some converged to a worse optimum next to the start that the cold one leaves
 #: (8 waypoints with rotor rows seed 9 +1.17 %, 16 waypoints seed 12 +0.79 %).
 WARM_START = {"refinement": True, "local": True, "stage": False, "polish_restart": True}
+#: With that warm restart behind it, a cold polish is given up after ``count`` consecutive
+#: iterates above a violation of ``level`` (``(level, count)``; without it, after
+#: ``planner.refine.RESTART_GIVE_UP``'s 80). Measured on the traces of random 8 (seeds 0-39)
+#: and 16 waypoints (seeds 0-9; docs/mintime.md, fifth session of 2026-12-25): the cold
+#: polishes that converged stayed above 10 for at most 13 iterates in a row, the four that
+#: wandered off for 35-79 (at up to 0.4 s per iterate: 8 waypoints seed 24 took 35 s instead
+#: of 6), each then planned by its warm restart.
+COLD_POLISH_GIVE_UP = (10.0, 30)
 #: ... and only for these Hessians. Measured (branch h-coarse, same process, docs/mintime.md):
 #: the L-BFGS re-solves after a refinement take 35 -> 15 iterations (x5/R), 46 -> 32 (obst/R),
 #: 134 -> 60 (rest_to_rest at 8 samples per span); the exact-Hessian ones 76 -> 76

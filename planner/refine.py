@@ -21,6 +21,7 @@ from dynamics.flatness import params_vector
 from .boundary import END_ORDERS, end_values
 from .constraints import dense_check
 from .grid import (
+    COLD_POLISH_GIVE_UP,
     LOCAL_REFINEMENT,
     LOCAL_WARM_HESSIANS,
     WARM_START,
@@ -352,6 +353,8 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
                         POLISH_MAX_VIOLATION if polish and not fresh else None,
                         RESTART_FEASIBLE,
                         WARM_POLISH_GIVE_UP if polish and fresh and dual
+                        else COLD_POLISH_GIVE_UP
+                        if polish and fresh and WARM_START["polish_restart"]
                         else RESTART_GIVE_UP if (name == "free" and restarts) or polish
                         else FREE_GIVE_UP if name == "free"
                         else FIXED_GIVE_UP if not done and not fixed_s else None,

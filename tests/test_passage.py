@@ -591,7 +591,7 @@ def test_polish_first_solve_is_not_stopped_by_the_violation_cap(monkeypatch, zig
 
 
 @pytest.mark.parametrize("limits,value", [(("POLISH_MAX_ITER",), 2),
-                                          (("RESTART_GIVE_UP", "WARM_POLISH_GIVE_UP"),
+                                          (("COLD_POLISH_GIVE_UP", "WARM_POLISH_GIVE_UP"),
                                            (1e-12, 2)),
                                           (("POLISH_FIRST_GAIN",), (2, 0.5))])
 def test_polish_budget_stops_it_and_hands_on_the_free_stage(monkeypatch, zigzag_plans, limits,

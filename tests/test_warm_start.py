@@ -97,3 +97,20 @@ def test_a_given_up_polish_is_solved_again_warm(monkeypatch):
     assert seen[k][1] == "Maximum_Iterations_Exceeded" and seen[k + 1][1] == "Solve_Succeeded"
     assert res.stats["polish_restarts"] == 1 and res.stats["allocation"] == "free"
     assert res.duration < 4.07
+
+
+def test_a_cold_polish_that_wanders_off_is_cut_early_and_solved_again_warm():
+    """A cold polish whose iterates stay above a violation of 10 for 30 in a row
+    (planner.grid.COLD_POLISH_GIVE_UP) is given up there and solved again warm. Measured on 8
+    random waypoints, seed 24 (docs/mintime.md, fifth session of 2026-12-25): the cold polish
+    left the feasible region at iteration 51 and was cut at 80 (at 148, after 24.8 s CPU in
+    all, under the free stages' 80 in a row); the warm one converges in 24 to the same
+    4.1564 s plan in 6.8 s (the free stage's plan: 4.1906 s)."""
+    from benchmarks.ensemble_ab import random_zigzag
+
+    res = plan(random_zigzag(8, 24, False), PlanOptions())
+    stages = res.stats["allocation_stages"]
+    assert [s for s, _, _ in stages] == ["fixed", "free", "polish", "polish"]
+    assert stages[2][1] == "Maximum_Iterations_Exceeded" and stages[2][2] <= 90
+    assert stages[3][1] == "Solve_Succeeded" and res.stats["polish_restarts"] == 1
+    assert res.duration < 4.17
