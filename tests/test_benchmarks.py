@@ -328,3 +328,19 @@ def test_passage_build_benchmark_compares_the_same_rows():
     assert all(_finite_positive(v) for v in r["jac_ms"] + r["hess_ms"])
     assert r["rel_diff"]["g"] == 0.0
     assert r["rel_diff"]["jac"] < 1e-12 and r["rel_diff"]["hess"] < 1e-12
+
+
+def test_kkt_fill_benchmark_counts_the_waypoint_rows_and_solves_both():
+    """benchmarks.kkt_fill on a small zig-zag: the dense waypoint rows span every control
+    point of their axis, the span rows the d + 1 of their knot span (+ the time scale in the
+    velocity rows), the span variant's KKT fill is the smaller, and both NLPs solve to the
+    same optimum (the same rows)."""
+    from benchmarks.kkt_fill import measure
+
+    r = measure(6, solve=True)
+    d, s = r["dense"], r["span"]
+    assert d["n_x"] == s["n_x"] and d["n_g"] == s["n_g"]
+    assert s["wp_row_nnz_max"] == 7 + 2 and d["wp_row_nnz_max"] >= (d["n_x"] - 1) // 3
+    assert s["jac_nnz"] < d["jac_nnz"] and s["L_nnz"] < d["L_nnz"] and r["flops_ratio"] > 1
+    assert d["status"] == s["status"] == "Solve_Succeeded"
+    assert s["f"] == pytest.approx(d["f"], rel=1e-6)        # Ipopt's tol
