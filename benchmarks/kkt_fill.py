@@ -44,14 +44,12 @@ def first_stage(n_waypoints: int):
     from planner.constraints import resolve_limits
     from planner.prechecks import _min_duration_bound
     from planner.solve import _guess_duration, _Problem
-    from planner.spline import derivative_gram
 
     m = scaling_mission(n_waypoints)
     opts = PlanOptions().resolved(m)
     lim = resolve_limits(m, opts)
     prob = _Problem(m, opts, lim, opts.samples_per_span, "exact")
-    st = prob.structure
-    gram = derivative_gram(prob.knots, st.degree, st.smoothness_order)
+    gram = prob.gram()
     T_lo = _min_duration_bound(m, lim, prob.pos, prob.vel)
     T, P, tau_wp = _guess_duration(prob, gram, T_lo)
     return prob, prob.with_waypoints_at(tau_wp), tau_wp, T, P, gram

@@ -69,8 +69,8 @@ WARM_START = {"refinement": True, "local": True, "stage": False, "polish_restart
 #: ``planner.refine.RESTART_GIVE_UP``'s 80). Measured on the traces of random 8 (seeds 0-39)
 #: and 16 waypoints (seeds 0-9; docs/mintime.md, fifth session of 2026-12-25): the cold
 #: polishes that converged stayed above 10 for at most 13 iterates in a row, the four that
-#: wandered off for 35-79 (at up to 0.4 s per iterate: 8 waypoints seed 24 took 35 s instead
-#: of 6), each then planned by its warm restart.
+#: wandered off for 35-79 (at up to 0.4 s per iterate: 8 waypoints seed 24 took 25-35 s instead
+#: of 7), each then planned by its warm restart.
 COLD_POLISH_GIVE_UP = (10.0, 30)
 #: ... and only for these Hessians. Measured (branch h-coarse, same process, docs/mintime.md):
 #: the L-BFGS re-solves after a refinement take 35 -> 15 iterations (x5/R), 46 -> 32 (obst/R),

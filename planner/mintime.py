@@ -6,16 +6,8 @@ from __future__ import annotations
 import math
 
 from .options import PlanOptions
-from .spline import derivative_gram
 
 __all__ = ["_min_time_cascade", "_min_time_with_times", "_min_time_attempts"]
-
-
-def _gram(prob):
-    """The smoothness Gram matrix of ``prob``'s spline (``planner.nlp._Solver.gram``'s
-    numbers, without building a solver)."""
-    st = prob.structure
-    return derivative_gram(prob.knots, st.degree, st.smoothness_order)
 
 
 def _solve_mod():
@@ -87,7 +79,7 @@ def _min_time_cascade(prob0, mission, opts, lim, T_lo, progress, stats):
             return out
     for hessian, o in _min_time_attempts(mission, opts):
         prob = _solve_mod()._Problem(mission, o, lim, o.samples_per_span, hessian)
-        T, P, tau_wp = _solve_mod()._guess_duration(prob, _gram(prob), T_lo)
+        T, P, tau_wp = _solve_mod()._guess_duration(prob, prob.gram(), T_lo)
         T *= o.duration_guess_factor
         # the fixed allocation's waypoint rows on their knot spans (sparse: a dense row per
         # waypoint made the first stage's KKT factorisation superlinear in the waypoints)
@@ -108,7 +100,7 @@ def _free_durations(mission, opts, lim, T_lo, progress, stats, tried):
     from .segsolve import plan_min_time_segments
 
     prob = _solve_mod()._Problem(mission, opts, lim, opts.samples_per_span, "exact")
-    T, P, tau_wp = _solve_mod()._guess_duration(prob, _gram(prob), T_lo)
+    T, P, tau_wp = _solve_mod()._guess_duration(prob, prob.gram(), T_lo)
     out = plan_min_time_segments(prob, P, T * opts.duration_guess_factor, tau_wp, progress,
                                  stats)
     tried.append(f"segments/ctrl{opts.ctrl_per_segment}: {out[2]['status']}")

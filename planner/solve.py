@@ -192,6 +192,12 @@ class _Problem:
         return _Problem(self.mission, self.opts, self.lim, self.samples_per_span,
                         self.hessian, wins, self.structure.extra_tau)
 
+    def gram(self) -> np.ndarray:
+        """The smoothness Gram matrix of this spline (``planner.nlp._Solver.gram``'s numbers,
+        without building a solver; :func:`planner.spline.derivative_gram`, cached)."""
+        st = self.structure
+        return derivative_gram(self.knots, st.degree, st.smoothness_order)
+
     def free_passage(self) -> bool:
         """Whether the interior passage times are NLP variables (:func:`free_allocation`)."""
         return free_allocation(self.mission, self.opts, self.structure.yaw, self.yaw)
@@ -384,7 +390,7 @@ def plan(mission, options: PlanOptions | None = None, *, progress=None) -> PlanR
     # ``_Solver.gram``) without building that solver: the min_time cascade with 3+
     # waypoints starts with another structure (exact Hessian) and needs this one only
     # after a failure (measured: 0.15-0.35 s of set-up at 8-32 zig-zag waypoints)
-    gram = derivative_gram(prob.knots, prob.structure.degree, prob.structure.smoothness_order)
+    gram = prob.gram()
     T_lo = _min_duration_bound(mission, lim, pos, vel)
     fixed_T = mission.objective.duration if mode == "fixed_time" else times[-1]
     if mode != "fixed_time" and fixed_T is not None:

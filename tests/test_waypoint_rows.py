@@ -22,7 +22,7 @@ from planner.nlp import get_solver, pack_params
 from planner.passage import waypoint_support, windows
 from planner.refine import _nlp_input
 from planner.solve import _allocation, _Problem
-from planner.spline import basis_matrix, derivative_gram
+from planner.spline import basis_matrix
 
 #: The sparse rows are the dense rows without their structural zeros: a row's products sum
 #: the same nonzero terms, so g and the Jacobian agree to rounding (one ulp of the largest
@@ -36,8 +36,7 @@ def fixed_problems():
     opts = PlanOptions().resolved(m)
     prob = _Problem(m, opts, resolve_limits(m, opts), opts.samples_per_span, "exact")
     tau_wp = _allocation(prob.pos, [None] * len(prob.pos), None)
-    gram = derivative_gram(prob.knots, prob.structure.degree,
-                           prob.structure.smoothness_order)
+    gram = prob.gram()
     P = prob.min_snap(tau_wp, 3.0, gram)
     return prob, prob.with_waypoints_at(tau_wp), tau_wp, P, gram
 
