@@ -7,8 +7,9 @@ per variant, alternated in the same process:
 
 * ``base``: Ipopt's default Sherman-Morrison L-BFGS solver and the re-solve after a grid
   refinement from the primal solution only (main before this branch);
-* ``new``: ``limited_memory_aug_solver = extended`` (:data:`planner.nlp._IPOPT_BASE`) and the
-  refined re-solve warm-started from the multipliers (:data:`planner.refine.WARM_START`).
+* ``new``: ``limited_memory_aug_solver = extended``
+  (:data:`planner.ipopt_options._IPOPT_BASE`) and the refined re-solve warm-started from the
+  multipliers (:data:`planner.refine.WARM_START`).
 
 Prints CPU (``time.process_time``), iterations, refinements, duration and the iterations of
 every solve as ``(samples, iterations)``.

@@ -50,12 +50,12 @@ def refined_samples(pr, traj) -> np.ndarray:
 
 
 #: Which re-solves start from the previous solve's multipliers (:func:`warm_multipliers`)
-#: with a warm-started solver (``planner.nlp.WARM_START_OPTIONS``): after a refinement of the
-#: sample grid (globally, or locally: "local"), not at the next stage of a free allocation
-#: (``planner.refine._stages``; measured: the free stage of a zig-zag of 8 took 55 ->
-#: 80..250 iterations warm; an interior-point start near the old optimum does not pay when
-#: the optimum moves), and when the polish (the last stage: the same NLP with a tenth of the
-#: smoothness weight) started cold was given up: it is solved once more from the free
+#: with a warm-started solver (``planner.ipopt_options.WARM_START_OPTIONS``): after a
+#: refinement of the sample grid (globally, or locally: "local"), not at the next stage of a
+#: free allocation (``planner.refine._stages``; measured: the free stage of a zig-zag of 8
+#: took 55 -> 80..250 iterations warm; an interior-point start near the old optimum does not
+#: pay when the optimum moves), and when the polish (the last stage: the same NLP with a
+#: tenth of the smoothness weight) started cold was given up: it is solved once more from the free
 #: stage's optimum, warm ("polish_restart", with :data:`LOCAL_WARM_HESSIANS`). Measured
 #: (docs/mintime.md, fourth session of 2026-12-25): on random 8-waypoint missions 6 of 20
 #: cold polishes (seeds 0-19; 4 of seeds 20-39) wandered off in the barrier's first steps and

@@ -47,6 +47,13 @@ from dynamics.flatness import N_PARAMS, N_XL_DERIVS
 from .boundary import N_END_ROWS, YAW_ROW_ORDERS
 from .cache import LRUCache
 from .ipopt import ipopt_solver
+from .ipopt_options import (
+    _IPOPT_BASE,
+    FIXED_THETA_MAX_FACT,
+    PASSAGE_THETA_MAX_FACT,
+    PASSAGE_WATCHDOG_TRIGGER,
+    WARM_START_OPTIONS,
+)
 from .limits import n_parameters, row_names
 from .nlp_rows import linear_part, repeated_rows_dm
 from .nlp_rows import sparse_dm as _sparse
@@ -69,58 +76,6 @@ N_XD = N_XL_DERIVS     # derivatives 0..6 of x_L in a jet (the flatness map's in
 #: rest-to-rest moves then take up to 5x the iterations (obstacle 103 -> 354); 1e-2 made a
 #: plan longer than the held yaw's.
 YAW_SMOOTH_WEIGHT = 1e-4
-
-#: Ipopt's ``theta_max_fact`` in the solves with free passage times (``Structure.passage``):
-#: its filter rejects every trial point whose constraint violation exceeds this times
-#: ``max(1, violation at the start)`` (Ipopt's default 1e4). Those solves start from a
-#: (nearly) feasible optimum of the previous stage, and with the default one accepted step
-#: that traded feasibility for objective (8 random waypoints, seed 12: the violation 4e-3 ->
-#: 169 at iteration 5; its restart 2e-4 -> 91 at iteration 24) sent the barrier parameter to
-#: 1e2 and the regularisation to 1e7-1e10, where every iteration cost 0.2-1.6 s and the stage
-#: ran out of iterations. Measured (``benchmarks.ensemble_ab``, docs/mintime.md, fifth session
-#: of 2026-12-24): random 16-waypoint missions seeds 0-10 all planned with a converged free
-#: stage or polish in 11-41 s CPU (main: 11-545 s, three of them over 130 s), every duration
-#: the same or shorter (seed 1 11.661 -> 7.192 s, seed 7 7.480 -> 7.024 s); 8 waypoints
-#: seeds 0-19: the free stage's first solve failed on 1 mission instead of 5, 3 plans
-#: shorter (-1.3 / -5.3 / -0.4 %), 2 longer (+0.6 / +0.4 %), CPU geometric mean 0.56. 1
-#: measured close to 10 on the failing missions, with more restarts.
-PASSAGE_THETA_MAX_FACT = 10.0
-#: Ipopt's ``watchdog_shortened_iter_trigger`` in the same solves: 0 turns the watchdog off
-#: (Ipopt's default 10: after 10 consecutive shortened steps it accepts one full trial step
-#: without the filter's test). Measured (docs/mintime.md, third session of 2026-12-25): on
-#: 16 random waypoints with the examples' rotor rows (seed 0) the free stage's first solve,
-#: nearly feasible (violation 3e-2) at iteration 65, accepted a watchdog step to violation 15,
-#: went to the restoration phase and never came back (objective 0.47 -> 33, the
-#: regularisation at 1e5-1e9, > 10 s per iteration, > 400 s in all); without the watchdog it
-#: converged in 152 iterations (9.1477 s plan, 60 s CPU). On random 8 waypoints seed 10 the
-#: free stage's first solve ran out of its 250 iterations (57 s CPU), without the watchdog
-#: it converged in 136 (27 s, the same plan). The 8-waypoint ensembles with and without
-#: rotor rows (seeds 0-19, 0-11) and 16 waypoints seeds 0-10 otherwise gave the same
-#: iterations (the watchdog never fired there).
-PASSAGE_WATCHDOG_TRIGGER = 0
-
-# Ipopt settings: measured on this machine, MUMPS stalls at tiny steps unless
-# mumps_scaling = 0; single-threaded linear algebra is faster on 2 cores.
-_IPOPT_BASE = {
-    "mumps_scaling": 0,
-    "nlp_scaling_method": "gradient-based",
-    "sb": "yes",
-    # default L-BFGS: on rest-to-rest moves the exact Hessians of the flatness constraints
-    # stall Ipopt in tiny regularised steps while L-BFGS converges in ~20 iterations;
-    # multi-waypoint min_time uses the exact Hessian (Structure.hessian, measured)
-    "hessian_approximation": "limited-memory",
-    # the L-BFGS update as extra rows/columns of the augmented system (one factorisation,
-    # one backsolve per solve) instead of Ipopt's default Sherman-Morrison form (~13
-    # backsolves per iteration with the history of 6). Measured, same-process A/B of cold
-    # plans (branch h-coarse, docs/mintime.md "h-coarse"): rest_to_rest with rotor rows
-    # 1.43-1.91 -> 1.01-1.15 s CPU, the same 33 iterations and duration (1.868815 s)
-    "limited_memory_aug_solver": "extended",
-    # AMF at every size: MUMPS's own choice up to ~1e4 KKT rows, then PORD, 1.5-2.9x slower
-    # per factorisation (zig-zag 32 / 64; docs/mintime.md, fifth session of 2026-12-25)
-    "mumps_pivot_order": 2,
-}
-
-
 
 @dataclass(frozen=True)
 class Structure:
@@ -328,7 +283,8 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
             hess_cb = SampleHessian([Bstack], st.degree, _point_hessian(st.rows, st.yaw),
                                     p_layout, n_p, g.numel(), g_blocks["colloc"], n_con,
                                     st.n_lp, hess_rest, yaw=st.yaw,
-                                    n_extra=len(st.passage))
+                                    n_extra=len(st.passage),
+                                    convex_start=bool(st.passage))
             opts["hess_lag"] = hess_cb
         else:
             opts["hess_lag"] = hess_rest
@@ -339,6 +295,8 @@ def _build(st: Structure, print_level: int, max_iter: int, tol: float,
             # large regularisations), the adaptive one solves it in 42 and cuts the
             # iterations elsewhere by 10-70 %
             opts["ipopt"]["mu_strategy"] = "adaptive"
+    if st.hessian == "exact" and not st.passage:
+        opts["ipopt"]["theta_max_fact"] = FIXED_THETA_MAX_FACT
     if st.passage:
         opts["ipopt"]["theta_max_fact"] = PASSAGE_THETA_MAX_FACT
         opts["ipopt"]["watchdog_shortened_iter_trigger"] = PASSAGE_WATCHDOG_TRIGGER
@@ -365,12 +323,6 @@ def _n_g(st: Structure) -> int:
 #: recently used (one plan uses up to ~8 structures: stages, re-centred windows, refined
 #: grids, warm-started variants; :mod:`planner.cache` has the memory measured).
 _SOLVERS = LRUCache(16)
-
-#: Ipopt options of the warm-started solvers (``get_solver(..., warm=True)``): the re-solve of
-#: a refined sample grid from the coarser grid's primal and dual solution.
-WARM_START_OPTIONS = {"warm_start_init_point": "yes", "mu_init": 1e-5,
-                      "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6}
-
 
 def get_solver(st: Structure, print_level: int, max_iter: int, tol: float,
                with_callback: bool = False, warm: bool = False) -> tuple[_Solver, bool]:
@@ -481,6 +433,8 @@ def solve_nlp(sv: _Solver, inp: NLPInput, progress=None, budget=None, max_violat
     if cb is not None:
         cb.arm(progress, inp.lbg, inp.ubg, budget, max_violation, keep_best,
                PLAN_EQUALITY_TOL, infeasible_run, first_gain)
+    if sv.hess_cb is not None:
+        sv.hess_cb.restart()
     t0 = time.perf_counter()
     kw = {} if inp.lam_g0 is None else {"lam_x0": inp.lam_x0, "lam_g0": inp.lam_g0}
     res = sv.solver(x0=inp.x0, p=p, lbx=inp.lbx, ubx=inp.ubx, lbg=inp.lbg, ubg=inp.ubg, **kw)
@@ -496,4 +450,5 @@ def solve_nlp(sv: _Solver, inp: NLPInput, progress=None, budget=None, max_violat
             "g": np.array(res["g"]).ravel(), "lam_x": np.array(res["lam_x"]).ravel(),
             "lam_g": np.array(res["lam_g"]).ravel(),
             "f": float(res["f"]), "status": status, "success": bool(st.get("success", False)),
-            "iterations": int(st.get("iter_count", 0)), "solve_time_s": wall}
+            "iterations": int(st.get("iter_count", 0)), "solve_time_s": wall,
+            "convex_hessian_evals": sv.hess_cb.convex_evals if sv.hess_cb is not None else 0}

@@ -161,8 +161,8 @@ class PlanOptions:
         With free passage times: how many more times a free stage whose restart failed too
         is solved from the nudged fixed-allocation optimum, the shortest plan of all starts
         kept (:data:`planner.refine.FREE_START_EPS`; 0..3, default 1). Measured before
-        ``planner.nlp.PASSAGE_THETA_MAX_FACT``, when the free stage failed on 5 of 20 random
-        8-waypoint missions: 4.504 -> 3.834 s and 4.785 -> 4.472 s, 16 waypoints 11.50 ->
+        ``planner.ipopt_options.PASSAGE_THETA_MAX_FACT``, when the free stage failed on 5 of 20
+        random 8-waypoint missions: 4.504 -> 3.834 s and 4.785 -> 4.472 s, 16 waypoints 11.50 ->
         7.60 s and 9.09 -> 7.48 s, at up to 2-4x the CPU on those missions; with it the
         free stage and restart rarely both fail (none of 31 random missions), so the
         second start rarely runs. 0 for the faster plan when it would.

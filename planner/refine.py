@@ -128,7 +128,7 @@ POLISH_WEIGHT_FACTOR = 0.1
 #: Iteration budget of each polish solve, and the bound violation (of the NLP's normalised
 #: rows) at which a polish's re-solve (after a grid refinement or a re-centring) is given up;
 #: every polish solve also stops after :data:`RESTART_GIVE_UP`'s run of infeasible iterates.
-#: Measured before :data:`planner.nlp.PASSAGE_THETA_MAX_FACT`: on 16 zig-zag waypoints the
+#: Measured before :data:`planner.ipopt_options.PASSAGE_THETA_MAX_FACT`: on 16 zig-zag waypoints the
 #: polish wandered off (violation 1.4 at iteration 7, 231 at 13) and ran into Ipopt's 250
 #: iterations at 2.3 s CPU each. With it (fifth session of 2026-12-24, docs/mintime.md) the
 #: cap of 10 on the first solve cut polishes that then converged 0.3-1.6 % shorter in 100-171
@@ -145,7 +145,7 @@ POLISH_MAX_VIOLATION = 10.0
 #: 150 iterations each, the objective up to 1.3x the start's in the barrier's first steps).
 #: Only the stage's first solve: its re-solves after a grid refinement or a re-centring
 #: start from its own optimum (measured: cut at 60, one such re-solve lost its plan, +0.8 %).
-#: 60 became 150 with :data:`planner.nlp.PASSAGE_THETA_MAX_FACT`: the polishes above that
+#: 60 became 150 with :data:`planner.ipopt_options.PASSAGE_THETA_MAX_FACT`: the polishes above that
 #: converged shorter had not gained 0.1 % by iteration 60.
 POLISH_FIRST_GAIN = (150, 1e-3)
 
@@ -184,7 +184,7 @@ FREE_RESTARTS = 1
 #: plan by 11-65 % on the missions whose free stage failed, and left the missions whose free
 #: stage converged unchanged. Measured with 1e-8 (seeds 12 and 19, the two of 20 whose free
 #: stage and restart failed): 4.504 -> 3.834 s and 4.785 -> 4.472 s. (All before
-#: :data:`planner.nlp.PASSAGE_THETA_MAX_FACT`, which removed the failures behind that
+#: :data:`planner.ipopt_options.PASSAGE_THETA_MAX_FACT`, which removed the failures behind that
 #: chaos: the spread over those eps is now <= 0.9 %, fifth session of 2026-12-24.)
 FREE_START_EPS = 1e-8
 #: How many times the first stage (the given allocation, ``min_time``) that ended without
@@ -226,12 +226,12 @@ RESTART_GIVE_UP = (10.0, 80)
 #: ``count`` consecutive iterates above a violation of ``level`` (``(level, count)``), as
 #: the first stage is (:data:`FIXED_GIVE_UP`); it is then restarted from its best nearly
 #: feasible iterate (:data:`FREE_RESTARTS`, under :data:`RESTART_GIVE_UP`) or handed on.
-#: It starts from a feasible optimum, and under :data:`planner.nlp.PASSAGE_THETA_MAX_FACT`
+#: It starts from a feasible optimum, and under :data:`planner.ipopt_options.PASSAGE_THETA_MAX_FACT`
 #: its filter admits violations up to ~10 only outside the restoration phase. Measured
 #: (docs/mintime.md, third session of 2026-12-25): the two free stages of the ensembles
 #: that derailed (8 random waypoints seed 10: 250 iterations, 57 s CPU; 16 waypoints with
 #: rotor rows seed 0: > 400 s, both through Ipopt's watchdog, since turned off by
-#: :data:`planner.nlp.PASSAGE_WATCHDOG_TRIGGER`) were cut after 170 and 83 iterations and
+#: :data:`planner.ipopt_options.PASSAGE_WATCHDOG_TRIGGER`) were cut after 170 and 83 iterations and
 #: their restarts converged (the same plan in 26 s; 9.0923 s in 91 s); on the 8-waypoint
 #: ensembles with and without rotor rows and 16 waypoints seeds 0-10 it never fired.
 FREE_GIVE_UP = (3.0, 20)

@@ -11,6 +11,7 @@ NLPs call; build symbolic expressions from the ``_sx`` versions.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from functools import lru_cache
 
 import casadi as ca
@@ -20,8 +21,8 @@ from dynamics.native import native
 
 from .limits import n_parameters, nlp_rows
 
-__all__ = ["NLPSOL_OPTIONS", "evaluation", "jet_vars", "point_function", "point_hessian",
-           "point_hessian_sx", "point_sx"]
+__all__ = ["NLPSOL_OPTIONS", "PointHessian", "evaluation", "hessian_support", "jet_vars",
+           "point_function", "point_hessian", "point_hessian_sx", "point_sx"]
 
 N_XD = N_XL_DERIVS
 
@@ -71,9 +72,29 @@ def point_sx(rows: tuple, yaw: bool = False) -> tuple[ca.Function, ca.Function]:
 
 
 @lru_cache(maxsize=32)
+def hessian_support(rows: tuple, yaw: bool = False) -> tuple:
+    """Indices of ``z`` that the rows' Hessian involves (structurally): the rows and columns
+    of :func:`point_hessian_sx`'s output.
+
+    The limits read the load's derivatives 2-5 (6 with rotor rows, 0 with obstacles) and
+    ``c``, so of the 22 entries of ``z`` the plain rows' Hessian has 13 (169 of 484 entries
+    non-zero): the per-sample products of :class:`planner.sample_hessian.SampleHessian` are
+    taken on that block alone.
+    """
+    point, _ = point_sx(rows)
+    ins = [ca.SX.sym(point.name_in(i), point.sparsity_in(i)) for i in range(point.n_in())]
+    lam = ca.SX.sym("lam", point.size1_out(0))
+    z = jet_vars(ins[0], ins[2], ins[1], yaw)
+    sp = ca.hessian(ca.dot(lam, point(*ins)), z)[0].sparsity()
+    rows_nz = sorted(set(sp.get_triplet()[0]) | set(sp.get_triplet()[1]))
+    return tuple(int(i) for i in rows_nz)
+
+
+@lru_cache(maxsize=32)
 def point_hessian_sx(rows: tuple, yaw: bool = False) -> ca.Function:
-    """Hessian of ``lam . g`` (one sample) with respect to ``z = (vec Y, c)``, 22 x 22, or
-    ``z = (vec Y, c, psi_tau)``, 25 x 25, with ``yaw``.
+    """Hessian of ``lam . g`` (one sample) with respect to ``z = (vec Y, c)`` (22 entries) or
+    ``z = (vec Y, c, psi_tau)`` (25, with ``yaw``), on the entries of
+    :func:`hessian_support` only: a dense ``(na, na)`` block, ``na = len(support)``.
 
     Same inputs as :func:`point_sx` plus the sample's multipliers ``lam``.
     """
@@ -82,10 +103,20 @@ def point_hessian_sx(rows: tuple, yaw: bool = False) -> ca.Function:
     lam = ca.SX.sym("lam", point.size1_out(0))
     gv = point(*ins)
     z = jet_vars(ins[0], ins[2], ins[1], yaw)
-    H = ca.densify(ca.hessian(ca.dot(lam, gv), z)[0])   # dense: buffers are read as (nz, nz)
+    act = list(hessian_support(rows, yaw))
+    H = ca.densify(ca.hessian(ca.dot(lam, gv), z)[0][act, act])   # buffers read (na, na)
     return ca.Function("plan_point_hess", ins + [lam], [H],
                        [point.name_in(i) for i in range(point.n_in())] + ["lam"], ["H"],
                        {"cse": True})
+
+
+@dataclass(frozen=True)
+class PointHessian:
+    """The per-sample Hessian Function (``function``: output ``(na, na)``) and the entries of
+    ``z`` it covers (``support``, :func:`hessian_support`)."""
+
+    function: ca.Function
+    support: tuple
 
 
 _EVALUATION: dict = {}     # (rows, yaw) -> "compiled" | "vm", the last _compiled result
@@ -115,6 +146,7 @@ def point_function(rows: tuple, yaw: bool = False,
     return _compiled(rows, yaw, with_hessian)[:2]
 
 
-def point_hessian(rows: tuple, yaw: bool = False) -> ca.Function:
-    """:func:`point_hessian_sx` compiled (:func:`dynamics.native.native`)."""
-    return _compiled(rows, yaw, True)[2]
+def point_hessian(rows: tuple, yaw: bool = False) -> PointHessian:
+    """:func:`point_hessian_sx` compiled (:func:`dynamics.native.native`), with its
+    :func:`hessian_support`."""
+    return PointHessian(_compiled(rows, yaw, True)[2], hessian_support(rows, yaw))

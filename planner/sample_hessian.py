@@ -7,7 +7,9 @@ and ``s`` the segments' time scales; sample ``j`` of segment ``i`` reads the jet
 :math:`z_j = A_j x = (\mathrm{vec}\,Y_j, s_i / T_{0,i})` of ``d + 1`` control points of its
 own segment, so the Hessian is :math:`\sigma \nabla^2 J + \nabla^2(\lambda_b^T g_b)
 + \sum_j A_j^T H_j A_j` with :math:`H_j = \nabla^2_z(\lambda_j^T g_j)` (22 x 22, one mapped
-SX Function over the flatness map, paper Section III). The sum is formed in numpy on the
+SX Function over the flatness map, paper Section III), formed on its structural support
+only (:func:`planner.sample_functions.hessian_support`: 13 x 13 for the plain limits, whose
+rows read the load's derivatives 2-5 and the time scale). The sum is formed in numpy on the
 ``(3(d+1)+1)^2`` local blocks and scattered into a fixed (block-banded) sparsity: one pass per
 iteration, cost linear in the number of samples. Clipping each :math:`H_j` to its PSD part
 was tried earlier and is slower (linear convergence).
@@ -35,7 +37,29 @@ NZ_LOAD = IZ_C + 1             # z without the yaw (22)
 NZ_YAW = NZ_LOAD + N_YD        # z with the yaw jet (25)
 MAP_MODE = "thread"
 
-__all__ = ["SampleHessian", "RowSparse", "segment_bases"]
+#: The Hessian of a solve with free passage times (free stage, its restarts, polish, re-centred
+#: and refined re-solves) starts convexified: every per-sample block :math:`H_j` projected
+#: onto its positive semi-definite part (eigenvalues clipped at 0), until the time scale has
+#: changed by less than ``CONVEX_START[1]`` (relative) over the last ``CONVEX_START[0]``
+#: evaluations (one per iteration), exact from then on to the end of the solve. The exact
+#: Hessian alone is indefinite far from the optimum: Ipopt regularised ~90 % of the free
+#: stage's iterations (``lg(rg)`` 1e-5..1e5, two factorisations each) and crept to a worse
+#: local optimum (zig-zag 32: 169 iterations, a 19.0146 s plan); convexified the steps need no
+#: regularisation, and the exact tail keeps Ipopt's fast local convergence (the convexified
+#: Hessian alone converges linearly: 250 iterations not converged). Measured
+#: (docs/mintime.md, sixth session of 2026-12-25): zig-zag 32 18.2045 s in 31.8 s CPU.
+#: ``None``: exact throughout.
+CONVEX_START = (5, 1e-3)
+
+__all__ = ["CONVEX_START", "SampleHessian", "RowSparse", "psd_part", "segment_bases"]
+
+
+def psd_part(H):
+    r"""The positive semi-definite part of each symmetric matrix of the stack ``H`` (..., m, m):
+    :math:`V \max(\Lambda, 0) V^T` of its eigen-decomposition, the nearest PSD matrix in the
+    Frobenius norm (its lower triangle is read)."""
+    w, V = np.linalg.eigh(H)
+    return (V * np.maximum(w, 0.0)[..., None, :]) @ np.swapaxes(V, -1, -2)
 
 
 def segment_bases(blocks):
@@ -141,18 +165,22 @@ class SampleHessian(ca.Callback):
     """Ipopt ``hess_lag`` callback (see the module docstring).
 
     Parameters: ``blocks`` per-segment basis stacks, ``point_hessian`` the per-sample
-    Hessian Function (:func:`planner.nlp._point_hessian`), ``p_layout`` with slices ``veh``,
+    Hessian Function and its support in ``z``
+    (:class:`planner.sample_functions.PointHessian`), ``p_layout`` with slices ``veh``,
     ``T0`` (one per segment), ``psi`` and ``lp``; ``colloc`` the slice of the collocation
     multipliers in ``lam_g``; ``hess_rest`` the triu Hessian of the objective and the
     non-sample rows (same inputs as Ipopt's); ``yaw``: the yaw control points are variables
     (``point_hessian`` then differentiates the yaw jet too, 25 x 25); ``n_extra``: variables
     after the time scales that only ``hess_rest`` involves (the free passage times of
-    :mod:`planner.passage`).
+    :mod:`planner.passage`); ``convex_start``: each solve (:meth:`restart`) starts with the
+    per-sample blocks convexified (:data:`CONVEX_START`).
     """
 
     def __init__(self, blocks, degree, point_hessian, p_layout, n_p, n_g, colloc, n_con,
-                 n_lp, hess_rest, yaw=False, n_extra=0):
+                 n_lp, hess_rest, yaw=False, n_extra=0, convex_start=False):
         ca.Callback.__init__(self)
+        self.convex_start = bool(convex_start) and CONVEX_START is not None
+        self.restart()
         self.Bs_sparse = RowSparse(blocks)           # segment_bases' matrix, its product bits
         self.seg_of = np.concatenate([np.full(B.shape[1], i) for i, B in enumerate(blocks)])
         self.yaw = bool(yaw)
@@ -181,8 +209,34 @@ class SampleHessian(ca.Callback):
         self.pos_s = np.searchsorted(keys, cols_s * nx + rows_s)
         self.pos_rest = np.searchsorted(keys, c_rest * nx + r_rest)
         self.nnz = keys.size
-        self.hmap = point_hessian.map(self.N, MAP_MODE, 2)
+        # the products on the Hessian's support only (its other rows/columns are zero)
+        self.act = np.asarray(point_hessian.support, dtype=np.int64)
+        self.A_act = np.ascontiguousarray(self.A[:, self.act, :])
+        self.ic = int(np.flatnonzero(self.act == IZ_C)[0]) if IZ_C in self.act else None
+        self.hmap = point_hessian.function.map(self.N, MAP_MODE, 2)
         self.construct("slung_sample_hessian", {})
+
+    def restart(self, convex=None):
+        """A new solve begins: convexified again if ``convex_start`` (:data:`CONVEX_START`;
+        ``convex`` overrides it for this solve)."""
+        self.convex = self.convex_start if convex is None else bool(convex)
+        self._scales = []
+        self.convex_evals = 0
+
+    def _convex_now(self, x):
+        """Whether this evaluation convexifies; tracks the time scales ``x`` holds."""
+        if not self.convex:
+            return False
+        k, rel = CONVEX_START
+        s = np.array(x[self.nc * self.n_tot:self.nc * self.n_tot + self.S])
+        self._scales.append(s)
+        if len(self._scales) > k:
+            old = self._scales.pop(0)
+            if np.all(np.abs(s - old) < rel * np.abs(s)):
+                self.convex = False
+                return False
+        self.convex_evals += 1
+        return True
 
     def get_n_in(self):
         return 4
@@ -211,7 +265,7 @@ class SampleHessian(ca.Callback):
         self._in = [np.zeros(3 * N_XD * N), np.zeros(3 * N), np.zeros(N),
                     np.zeros(N_PARAMS * N), np.zeros(self.n_lp * N),
                     np.zeros(self.n_con * N)]
-        self._H = np.zeros(self.nz * self.nz * N)
+        self._H = np.zeros(self.act.size ** 2 * N)
         buf, self._hev = self.hmap.buffer()
         for i, v in enumerate(self._in):
             buf.set_arg(i, memoryview(v))
@@ -251,9 +305,13 @@ class SampleHessian(ca.Callback):
         cc[:] = s / T0
         lam[:] = lam_g[self.colloc]
         self._hev()
-        H = self._H.reshape(N, self.nz, self.nz)                 # H_j (symmetric)
-        A = self.A.copy()
-        A[:, 21, -1] = 1.0 / T0
+        na = self.act.size
+        H = self._H.reshape(N, na, na)                  # H_j on its support (symmetric)
+        if self._convex_now(x):
+            H = psd_part(H)
+        A = self.A_act.copy()
+        if self.ic is not None:
+            A[:, self.ic, -1] = 1.0 / T0
         Hl = np.transpose(A, (0, 2, 1)) @ H @ A
         vals = np.bincount(self.pos_s, weights=Hl[:, self.iu[0], self.iu[1]].ravel(),
                            minlength=self.nnz)

@@ -46,8 +46,9 @@ from dynamics.flatness import N_PARAMS
 from .boundary import END_ORDERS, N_END_ROWS
 from .cache import LRUCache
 from .ipopt import ipopt_solver
+from .ipopt_options import _IPOPT_BASE
 from .limits import n_parameters, row_names
-from .nlp import _IPOPT_BASE, N_XD, _layout, _point_function, _point_hessian
+from .nlp import N_XD, _layout, _point_function, _point_hessian
 from .progress import ProgressCallback
 from .sample_functions import NLPSOL_OPTIONS
 from .sample_hessian import SampleHessian, segment_bases

@@ -391,7 +391,7 @@ def test_free_stage_out_of_iterations_restarts_from_where_it_stopped(monkeypatch
 
 def test_free_stage_rejects_steps_that_trade_feasibility_for_time():
     """The free-passage solves run with Ipopt's ``theta_max_fact =
-    planner.nlp.PASSAGE_THETA_MAX_FACT``: on the random 8-waypoint mission seed 12
+    planner.ipopt_options.PASSAGE_THETA_MAX_FACT``: on the random 8-waypoint mission seed 12
     (``benchmarks.ensemble_ab.random_zigzag``) Ipopt's default 1e4 let the free stage accept
     one step from a violation of 4e-3 to 169 (iteration 5), after which it ran out of
     iterations and so did its restart (4.5035 s plan, 3.8343 s with the second start, 75-89
@@ -531,14 +531,24 @@ def test_first_stage_out_of_iterations_restarts_from_its_best_iterate(monkeypatc
     assert _met_at_times(res) < WAYPOINT_TOL
 
 
-def test_first_stage_that_stays_infeasible_is_given_up_and_restarted():
-    """Random 8-waypoint mission seed 3 (``benchmarks.ensemble_ab.random_zigzag``): the first
-    stage (the given allocation, exact Hessian) passes a feasible plan at 0.75 of the guess's
-    duration (iteration 38), then wanders off (violation 27 at iteration 57, 85 times the
-    guess's duration) and ended "Restoration_Failed" after 130 iterations and 38 s of CPU.
-    ``planner.refine.FIXED_GIVE_UP`` stops it after 20 iterates in a row above a violation of
-    3, and its restart from that plan (``FIXED_RESTARTS``) converges to the same plan
-    (3.7393 s; 6-8 s CPU in all). Tried: without the guard the first row fails (130)."""
+def test_first_stage_that_stays_infeasible_is_given_up_and_restarted(monkeypatch):
+    """Random 8-waypoint mission seed 3 (``benchmarks.ensemble_ab.random_zigzag``). Its first
+    stage (the given allocation, exact Hessian) converges directly (44 iterations, 3.7393 s,
+    ~3 s CPU in all) since it keeps its trial points near feasible
+    (``planner.ipopt_options.FIXED_THETA_MAX_FACT``). With Ipopt's default filter (1e4) it
+    passes a feasible plan at 0.75 of the guess's duration, then wanders off (violation 27 at
+    iteration 57, 85 times the guess's duration; it ended "Restoration_Failed" after 130
+    iterations and 38 s of CPU): ``planner.refine.FIXED_GIVE_UP`` stops it after 20 iterates
+    in a row above a violation of 3, and its restart from that plan (``FIXED_RESTARTS``)
+    converges to the same plan (6-8 s CPU in all). Tried: without the guard the second part
+    fails (130), with the default filter the first."""
+    import planner.nlp as nlp
+    r = plan(random_zigzag(8, 3), PlanOptions())
+    stages = r.stats["allocation_stages"]
+    assert stages[0][:2] == ("fixed", "Solve_Succeeded") and stages[0][2] < 60
+    assert "fixed_restarts" not in r.stats and r.duration < 3.745
+    monkeypatch.setattr(nlp, "FIXED_THETA_MAX_FACT", 1e4)         # Ipopt's default
+    monkeypatch.setattr(nlp, "_SOLVERS", type(nlp._SOLVERS)(nlp._SOLVERS.size))
     r = plan(random_zigzag(8, 3), PlanOptions())
     stages = r.stats["allocation_stages"]
     assert stages[0][:2] == ("fixed", "Maximum_Iterations_Exceeded") and stages[0][2] < 100
@@ -568,8 +578,8 @@ def test_free_stage_that_stays_infeasible_is_given_up(monkeypatch, zigzag_plans)
 
 def test_free_stage_runs_without_ipopts_watchdog():
     """The free-passage solves run with Ipopt's watchdog off
-    (``planner.nlp.PASSAGE_WATCHDOG_TRIGGER``): on the random 8-waypoint mission seed 10 the
-    watchdog's full step sent the free stage's first solve off its path, to Ipopt's 250
+    (``planner.ipopt_options.PASSAGE_WATCHDOG_TRIGGER``): on the random 8-waypoint mission seed
+    10 the watchdog's full step sent the free stage's first solve off its path, to Ipopt's 250
     iterations (57 s CPU; its restart then planned 3.5014 s); without it that solve converges
     in ~136 iterations. Tried: with the watchdog on the first row fails. (Its plan: 3.5014 s
     while the cold polish was given up; 3.4755 s since a given-up polish is solved again

@@ -9,7 +9,7 @@ import pytest
 
 from planner import refine
 from planner.api import PlanOptions, plan
-from planner.nlp import WARM_START_OPTIONS
+from planner.ipopt_options import WARM_START_OPTIONS
 
 
 def _fake_solver(n_samples, n_con, blocks, n_x):
@@ -71,13 +71,35 @@ def test_refinement_resolves_warm_to_the_same_plan(monkeypatch):
     assert WARM_START_OPTIONS["warm_start_init_point"] == "yes"
 
 
-def test_a_given_up_polish_is_solved_again_warm(monkeypatch):
+def _wandering_polish_settings(monkeypatch):
+    """The settings under which the polishes below wandered off (before the sixth session of
+    2026-12-25): Ipopt's default filter in the first stage and an exact Hessian from the
+    first iteration (``planner.ipopt_options.FIXED_THETA_MAX_FACT = 1e4``,
+    ``planner.sample_hessian.CONVEX_START = None``); with the defaults both missions' cold
+    polishes converge (seed 5: a 3.8737 s plan, seed 24: 4.1564 s). Fresh solvers before and
+    after (the options are built into them)."""
+    import planner.nlp as nlp
+    import planner.sample_hessian as sh
+
+    monkeypatch.setattr(nlp, "FIXED_THETA_MAX_FACT", 1e4)
+    monkeypatch.setattr(sh, "CONVEX_START", None)
+    monkeypatch.setattr(nlp, "_SOLVERS", type(nlp._SOLVERS)(nlp._SOLVERS.size))
+
+
+@pytest.fixture
+def wandering_polishes(monkeypatch):
+    """:func:`_wandering_polish_settings` for a whole test."""
+    _wandering_polish_settings(monkeypatch)
+
+
+def test_a_given_up_polish_is_solved_again_warm(monkeypatch, wandering_polishes):
     """A cold polish (the free allocation's last stage, a tenth of the smoothness weight)
     that is given up is solved once more from the free stage's optimum and multipliers
     (planner.grid.WARM_START["polish_restart"]). Measured on 8 random waypoints, seed 5
-    (docs/mintime.md, fourth session of 2026-12-25): the cold polish wandered off (objective
-    +2 % after 149 iterations) and was given up, the free stage's 4.0770 s plan handed on;
-    the warm one converges, 4.0623 s. Tried: with the restart off the last assertion fails."""
+    (docs/mintime.md, fourth session of 2026-12-25; here under :func:`wandering_polishes`):
+    the cold polish wandered off (objective +2 % after 149 iterations) and was given up, the
+    free stage's 4.0770 s plan handed on; the warm one converges, 4.0623 s. Tried: with the
+    restart off the last assertion fails."""
     from benchmarks.ensemble_ab import random_zigzag
 
     seen = []
@@ -99,15 +121,23 @@ def test_a_given_up_polish_is_solved_again_warm(monkeypatch):
     assert res.duration < 4.07
 
 
-def test_a_cold_polish_that_wanders_off_is_cut_early_and_solved_again_warm():
+def test_a_cold_polish_that_wanders_off_is_cut_early_and_solved_again_warm(monkeypatch):
     """A cold polish whose iterates stay above a violation of 10 for 30 in a row
     (planner.grid.COLD_POLISH_GIVE_UP) is given up there and solved again warm. Measured on 8
     random waypoints, seed 24 (docs/mintime.md, fifth session of 2026-12-25): the cold polish
     left the feasible region at iteration 51 and was cut at 80 (at 148, after 24.8 s CPU in
     all, under the free stages' 80 in a row); the warm one converges in 24 to the same
-    4.1564 s plan in 6.8 s (the free stage's plan: 4.1906 s)."""
+    4.1564 s plan in 6.8 s (the free stage's plan: 4.1906 s). Under the defaults (first
+    part: the convexified start of planner.sample_hessian.CONVEX_START) that cold polish
+    converges, the same plan; the second part under :func:`_wandering_polish_settings`."""
     from benchmarks.ensemble_ab import random_zigzag
 
+    res = plan(random_zigzag(8, 24, False), PlanOptions())
+    stages = res.stats["allocation_stages"]
+    assert [s for s, _, _ in stages] == ["fixed", "free", "polish"]
+    assert stages[2][1] == "Solve_Succeeded" and "polish_restarts" not in res.stats
+    assert res.duration < 4.17
+    _wandering_polish_settings(monkeypatch)
     res = plan(random_zigzag(8, 24, False), PlanOptions())
     stages = res.stats["allocation_stages"]
     assert [s for s, _, _ in stages] == ["fixed", "free", "polish", "polish"]
