@@ -48,7 +48,7 @@ def missions(names) -> list:
 def main(argv=None) -> int:
     import argparse
 
-    from planner import nlp, refine
+    from planner import ipopt_options, refine
 
     from .one_segment import run_move
 
@@ -57,7 +57,7 @@ def main(argv=None) -> int:
     ap.add_argument("--options", default="{}", help="PlanOptions changes as JSON")
     ap.add_argument("--repeats", type=int, default=1)
     a = ap.parse_args(argv)
-    new = dict(nlp._IPOPT_BASE)
+    new = dict(ipopt_options._IPOPT_BASE)
     base = {k: v for k, v in new.items() if k != "limited_memory_aug_solver"}
     warm = dict(refine.WARM_START)
     log = []
@@ -73,8 +73,8 @@ def main(argv=None) -> int:
         for label, m in missions(a.moves.split(",")):
             for _ in range(a.repeats):
                 for tag in ("base", "new"):
-                    nlp._IPOPT_BASE.clear()
-                    nlp._IPOPT_BASE.update(new if tag == "new" else base)
+                    ipopt_options._IPOPT_BASE.clear()
+                    ipopt_options._IPOPT_BASE.update(new if tag == "new" else base)
                     refine.WARM_START["refinement"] = tag == "new" and warm["refinement"]
                     log.clear()
                     r = run_move(m, json.loads(a.options))
@@ -84,8 +84,8 @@ def main(argv=None) -> int:
                           flush=True)
     finally:
         refine.solve_nlp = solve
-        nlp._IPOPT_BASE.clear()
-        nlp._IPOPT_BASE.update(new)
+        ipopt_options._IPOPT_BASE.clear()
+        ipopt_options._IPOPT_BASE.update(new)
         refine.WARM_START.update(warm)
     return 0
 

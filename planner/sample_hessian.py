@@ -11,8 +11,9 @@ SX Function over the flatness map, paper Section III), formed on its structural 
 only (:func:`planner.sample_functions.hessian_support`: 13 x 13 for the plain limits, whose
 rows read the load's derivatives 2-5 and the time scale). The sum is formed in numpy on the
 ``(3(d+1)+1)^2`` local blocks and scattered into a fixed (block-banded) sparsity: one pass per
-iteration, cost linear in the number of samples. Clipping each :math:`H_j` to its PSD part
-was tried earlier and is slower (linear convergence).
+iteration, cost linear in the number of samples. Each :math:`H_j` clipped to its PSD part
+throughout converges linearly (measured, earlier and again in the sixth session of
+2026-12-25); the free-passage solves start clipped and turn exact (:data:`CONVEX_START`).
 
 With ``yaw=True`` (the joint yaw of :mod:`planner.nlp`, one segment) the variables are
 ``x = (vec P, y, s)`` with ``y`` the yaw spline's control points, the sample jet is
@@ -47,7 +48,8 @@ MAP_MODE = "thread"
 #: local optimum (zig-zag 32: 169 iterations, a 19.0146 s plan); convexified the steps need no
 #: regularisation, and the exact tail keeps Ipopt's fast local convergence (the convexified
 #: Hessian alone converges linearly: 250 iterations not converged). Measured
-#: (docs/mintime.md, sixth session of 2026-12-25): zig-zag 32 18.2045 s in 31.8 s CPU.
+#: (docs/mintime.md, sixth session of 2026-12-25): zig-zag 32 18.2045 s in 28-36 s CPU (main
+#: 19.1035 s in 52 s); random missions mostly the same plans, some shorter, a few longer.
 #: ``None``: exact throughout.
 CONVEX_START = (5, 1e-3)
 
@@ -225,7 +227,7 @@ class SampleHessian(ca.Callback):
 
     def _convex_now(self, x):
         """Whether this evaluation convexifies; tracks the time scales ``x`` holds."""
-        if not self.convex:
+        if not self.convex or CONVEX_START is None:
             return False
         k, rel = CONVEX_START
         s = np.array(x[self.nc * self.n_tot:self.nc * self.n_tot + self.S])
