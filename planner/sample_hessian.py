@@ -311,7 +311,7 @@ class SampleHessian(ca.Callback):
         H = self._H.reshape(N, na, na)                  # H_j on its support (symmetric)
         if self._convex_now(x):
             H = psd_part(H)
-        A = self.A_act.copy()
+        A = self.A_act                                  # its time-scale column set in place
         if self.ic is not None:
             A[:, self.ic, -1] = 1.0 / T0
         Hl = np.transpose(A, (0, 2, 1)) @ H @ A

@@ -10,11 +10,10 @@ from hessian_check import (  # tests/hessian_check.py
     full_hessian,
     random_parameters,
 )
-from test_passage import _passage_structure
+from test_passage import _passage_point, _passage_structure
 
 import planner.sample_hessian as sh
 from planner.nlp import get_solver
-from planner.passage import window_bounds
 
 #: scipy's ``sqrtm`` (Schur method) is accurate to ~1e-12 of ``||H||`` on these 13 x 13
 #: matrices; eigh to ~1e-15. 1e-10 leaves a margin for matrices whose eigenvalues span 1e9.
@@ -44,14 +43,6 @@ def test_psd_part_is_the_nearest_psd_matrix():
     np.testing.assert_allclose(sh.psd_part(P), P, rtol=0,
                                atol=PSD_RTOL * np.abs(P).max())
     np.testing.assert_allclose(sh.psd_part(-P), 0.0, rtol=0, atol=PSD_RTOL * np.abs(P).max())
-
-
-def _passage_point(st, kn, sv, rng):
-    x = rng.normal(size=sv.n_x) * 0.3
-    x[st.i_s] = 1.0
-    lo, hi = window_bounds(kn, st.degree, st.passage)
-    x[st.i_s + 1:] = lo + (hi - lo) * rng.uniform(0.2, 0.8, len(st.passage))
-    return x
 
 
 def _eigs(M):

@@ -130,19 +130,25 @@ def _passage_structure(yaw: bool):
     return st, kn, wins
 
 
+def _passage_point(st, kn, sv, rng):
+    """A point of ``st``'s NLP: random control points, time scale 1, each passage time drawn
+    inside its window (between 0.2 and 0.8 of it)."""
+    x = rng.normal(size=sv.n_x) * 0.3
+    x[st.i_s] = 1.0
+    lo, hi = window_bounds(kn, st.degree, st.passage)
+    x[st.i_s + 1:] = lo + (hi - lo) * rng.uniform(0.2, 0.8, len(st.passage))
+    return x
+
+
 @pytest.mark.parametrize("yaw", [False, True])
 def test_exact_hessian_with_passage_times_matches_automatic_differentiation(
         yaw, vm_sample_functions):
     """SampleHessian + the passage rows' curvature (tau-tau and tau-P blocks) equal casadi's
     AD Hessian of the whole Lagrangian at an arbitrary point and multipliers."""
-    st, kn, wins = _passage_structure(yaw)
-    d = st.degree
+    st, kn, _ = _passage_structure(yaw)
     sv, _ = get_solver(st, 0, 10, 1e-6)
     rng = np.random.default_rng(1)
-    x = rng.normal(size=sv.n_x) * 0.3
-    x[st.i_s] = 1.0
-    lo, hi = window_bounds(kn, d, wins)
-    x[st.i_s + 1:] = lo + (hi - lo) * rng.uniform(0.2, 0.8, 3)
+    x = _passage_point(st, kn, sv, rng)
     got, ref = callback_and_ad_hessians(sv, x, rng)
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
     tau = slice(st.i_s + 1, st.n_x)                       # the passage block on its own scale
