@@ -27,6 +27,7 @@ def _cast(v: str):
 
 def breakdown(n: int, ipopt: dict | None = None, echo=print) -> dict:
     """Timers (CPU s) of one cold plan of ``scaling_mission(n)``; see the module docstring."""
+    import planner.checked as checked
     import planner.nlp as nlp
     import planner.refine as refine
     import planner.sample_hessian as sh
@@ -54,7 +55,7 @@ def breakdown(n: int, ipopt: dict | None = None, echo=print) -> dict:
 
     wrap(solve, "_guess_duration", "guess_s")
     wrap(nlp, "_build", "build_s")
-    wrap(refine, "_dense_check", "dense_check_s")
+    wrap(checked, "_dense_check", "dense_check_s")
     wrap(sh.SampleHessian, "eval_buffer", "hessian_callback_s")
     solve_nlp, ipopt_solver = nlp.solve_nlp, nlp.ipopt_solver
     saved += [(nlp, "solve_nlp", solve_nlp), (refine, "solve_nlp", solve_nlp),

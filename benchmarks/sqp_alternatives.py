@@ -9,7 +9,7 @@ the compiled Jacobian ``jac_g``; the exact-Hessian variants use the same structu
 with each variant, in this one process. One JSON line per variant: process CPU of the solve
 (``time.process_time``), iterations, status, the duration ``T0 / s``, its relative difference
 to Ipopt's, the largest bound violation of ``g`` and whether the plan passes the dense check
-(:func:`planner.refine._checked`). Results: ``docs/mintime.md``, section "h-sqp".
+(:func:`planner.checked._checked`). Results: ``docs/mintime.md``, section "h-sqp".
 """
 
 from __future__ import annotations
@@ -188,8 +188,8 @@ def _full_hessian(hess_triu, clip: bool, keep: list):
 
 def run(rec, name: str) -> dict:
     """Solve the captured NLP with variant ``name`` of :data:`VARIANTS`."""
+    from planner.checked import _checked, margins_ok
     from planner.nlp import pack_params, split_x
-    from planner.refine import _checked, margins_ok
 
     plugin, hess, over = VARIANTS[name]
     sv, problem, opts = rec["solver"], rec["problem"], rec["opts"]

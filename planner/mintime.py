@@ -83,9 +83,13 @@ def _min_time_cascade(prob0, mission, opts, lim, T_lo, progress, stats):
         T *= o.duration_guess_factor
         # the fixed allocation's waypoint rows on their knot spans (sparse: a dense row per
         # waypoint made the first stage's KKT factorisation superlinear in the waypoints)
+        before, first = dict(stats), []
         traj, margins, res = _solve_mod()._solve_allocation(prob.with_waypoints_at(tau_wp),
                                                             "min_time", T, P, tau_wp, False,
-                                                            progress, stats)
+                                                            progress, stats, keep_first=first)
+        if traj is not None and o.free_stage_start == "both" and first:
+            traj, margins, res = _both_starts(mission, o, lim, hessian, (T, P, tau_wp, first[0]),
+                                              (traj, margins, res), progress, stats, before)
         tried.append(f"{hessian}/ctrl{o.ctrl_per_segment}: {res['status']}")
         out = (traj, margins, res, res.get("tau_wp", tau_wp))
         if traj is not None:
@@ -93,6 +97,44 @@ def _min_time_cascade(prob0, mission, opts, lim, T_lo, progress, stats):
     stats["strategy"] = tried[-1].split(":")[0]
     stats["attempts"] = tried
     return out
+
+
+#: The counters of ``stats`` that :func:`_both_starts` sums over its two solves.
+_SUMMED = ("iterations", "solve_time_s", "setup_time_s")
+#: :func:`_both_starts` keeps the exact start's plan only when it is shorter by more than
+#: this (relative): the two often end in the same optimum, differing at Ipopt's tolerance
+#: (1e-9 .. 1e-8 relative on random 4-6 waypoint missions; measured, docs/mintime.md).
+BOTH_STARTS_TIE = 1e-6
+
+
+def _both_starts(mission, o, lim, hessian, guess, first, progress, stats, before):
+    """``free_stage_start = "both"``: the allocation's free stage and polish solved once more,
+    started on the exact Hessian, from the first stage's optimum of the convexified start's
+    solve (``guess``: ``(T, P, tau_wp, first stage)``; ``first``: that solve's plan). The
+    shorter plan is kept, a tie (:data:`BOTH_STARTS_TIE`) to the first. ``stats`` sums both
+    solves' counters (:data:`_SUMMED`) and keeps the other keys of the plan kept
+    (``before``: ``stats`` before the first; ``allocation_stages`` of the second omit the
+    first stage); ``stats["free_stage_candidates"]``: ``{start: (duration s, iterations)}``,
+    the convexified start's iterations with the first stage's, the exact start's without."""
+    T, P, tau_wp, stage = guess
+    o2 = o.replace(free_stage_start="exact")
+    prob = _solve_mod()._Problem(mission, o2, lim, o2.samples_per_span, hessian)
+    st2 = dict(before, **{k: (0 if k == "iterations" else 0.0) for k in _SUMMED})
+    second = _solve_mod()._solve_allocation(prob.with_waypoints_at(tau_wp), "min_time", T, P,
+                                            tau_wp, False, progress, st2, first=stage)
+    its1 = stats["iterations"] - before["iterations"]
+    cands = {"convex": (first[0].duration, its1)}
+    keep = "convex"
+    if second[0] is not None:
+        cands["exact"] = (second[0].duration, st2["iterations"])
+        if second[0].duration < first[0].duration * (1.0 - BOTH_STARTS_TIE):
+            keep = "exact"
+    sums = {k: stats[k] + st2[k] for k in _SUMMED}
+    if keep == "exact":
+        stats.clear()
+        stats.update(st2)
+    stats.update(sums, free_stage_candidates=cands, free_stage_start=keep)
+    return first if keep == "convex" else second
 
 
 def _free_durations(mission, opts, lim, T_lo, progress, stats, tried):

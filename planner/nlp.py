@@ -414,7 +414,7 @@ PLAN_EQUALITY_TOL = 1e-6
 
 
 def solve_nlp(sv: _Solver, inp: NLPInput, progress=None, budget=None, max_violation=None,
-              keep_best=None, infeasible_run=None, first_gain=None):
+              keep_best=None, infeasible_run=None, first_gain=None, convex_start=None):
     """Run Ipopt once; returns x, status, stats (no exceptions for solver failures).
 
     ``budget``: stop after this many iterations, ``max_violation``: when an iterate violates a
@@ -426,7 +426,9 @@ def solve_nlp(sv: _Solver, inp: NLPInput, progress=None, budget=None, max_violat
     count)``: stop when ``count`` consecutive iterates violate a row by more than ``level``;
     ``first_gain = (count, rel)``: when after ``count`` iterations no iterate within
     ``keep_best`` of every row had an objective ``rel`` (relative) below the start's (both
-    also reported as ``Maximum_Iterations_Exceeded``).
+    also reported as ``Maximum_Iterations_Exceeded``). ``convex_start``: False to start a
+    solve with free passage times on the exact Hessian
+    (:meth:`planner.sample_hessian.SampleHessian.restart`; None: its default).
     """
     p = pack_params(sv, inp)
     cb = sv.callback
@@ -434,7 +436,8 @@ def solve_nlp(sv: _Solver, inp: NLPInput, progress=None, budget=None, max_violat
         cb.arm(progress, inp.lbg, inp.ubg, budget, max_violation, keep_best,
                PLAN_EQUALITY_TOL, infeasible_run, first_gain)
     if sv.hess_cb is not None:
-        sv.hess_cb.restart()
+        sv.hess_cb.restart(None if convex_start is None
+                           else bool(convex_start) and sv.hess_cb.convex_start)
     t0 = time.perf_counter()
     kw = {} if inp.lam_g0 is None else {"lam_x0": inp.lam_x0, "lam_g0": inp.lam_g0}
     res = sv.solver(x0=inp.x0, p=p, lbx=inp.lbx, ubx=inp.ubx, lbg=inp.lbg, ubg=inp.ubg, **kw)

@@ -17,6 +17,8 @@ YAW_MODES = ("profile", "min_torque", "joint", "auto")
 
 #: Allowed ``PlanOptions.allocation`` (see :mod:`planner.passage`).
 ALLOCATIONS = ("free", "fixed")
+#: How the solves with free passage times start (``PlanOptions.free_stage_start``).
+FREE_STAGE_STARTS = ("convex", "exact", "both")
 
 
 def validated_replace(options, changes: dict):
@@ -166,6 +168,18 @@ class PlanOptions:
         7.60 s and 9.09 -> 7.48 s, at up to 2-4x the CPU on those missions; with it the
         free stage and restart rarely both fail (none of 31 random missions), so the
         second start rarely runs. 0 for the faster plan when it would.
+    free_stage_start : {"convex", "exact", "both"}
+        How the solves with free passage times (the free stage and the polish of
+        ``min_time``) start: ``"convex"`` (default) with each sample's Lagrangian Hessian
+        block projected onto its positive semidefinite part until the time scale settles
+        (:data:`planner.sample_hessian.CONVEX_START`), ``"exact"`` on the exact Hessian
+        throughout, ``"both"``: the allocation solved both ways (the fixed-allocation
+        optimum, its first stage, once), the shorter plan kept (``stats
+        ["free_stage_candidates"]``, ``stats["free_stage_start"]``: which). The two end in
+        different local optima on some missions, neither shorter on every one (measured,
+        docs/mintime.md, seventh session of 2026-12-25: on random 8-16 waypoint missions 1
+        plan in 8-20 shorter by 1.1-5.3 %, none longer), so ``"both"`` buys the shorter of
+        the two draws for 1.5-2.0x the CPU.
     """
 
     sample_dt: float = 0.01
@@ -192,6 +206,7 @@ class PlanOptions:
     resolution_levels: int = 0
     allocation: str = "free"
     free_starts: int = 1
+    free_stage_start: str = "convex"
 
     def __post_init__(self) -> None:
         if self.yaw not in YAW_MODES:
@@ -200,9 +215,13 @@ class PlanOptions:
         if self.allocation not in ALLOCATIONS:
             raise InvalidInputError(f"option allocation must be one of "
                                     f"{', '.join(ALLOCATIONS)}, got {self.allocation!r}")
+        if self.free_stage_start not in FREE_STAGE_STARTS:
+            raise InvalidInputError(f"option free_stage_start must be one of "
+                                    f"{', '.join(FREE_STAGE_STARTS)}, got "
+                                    f"{self.free_stage_start!r}")
         for f in fields(self):
             v = getattr(self, f.name)
-            if v is None or f.name in ("yaw", "allocation"):
+            if v is None or f.name in ("yaw", "allocation", "free_stage_start"):
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise InvalidInputError(f"option {f.name} must be a number, got {v!r}")

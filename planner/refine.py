@@ -10,16 +10,14 @@ collocation grid where the plan fails the dense check of every limit until it pa
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
 
-from dynamics.errors import InvalidInputError
 from dynamics.flatness import params_vector
 
 from .boundary import END_ORDERS, end_values
-from .constraints import dense_check
+from .checked import _checked, margins_ok
 from .grid import (
     COLD_POLISH_GIVE_UP,
     LOCAL_REFINEMENT,
@@ -30,21 +28,16 @@ from .grid import (
     warm_multipliers,
 )
 from .limits import row_parameters
-from .nlp import PLAN_EQUALITY_TOL, NLPInput, get_solver, join_x, solve_nlp, split_passage, split_x
+from .nlp import NLPInput, get_solver, join_x, solve_nlp, split_passage, split_x
 from .passage import MIN_SEGMENT_FRACTION, at_window_edge, waypoint_support, window_bounds, windows
 from .spline import basis_matrix, yaw_profile
 from .yaw_joint import yaw_bounds, yaw_guess
 
-__all__ = ["SUCCESS", "INFEASIBLE", "MAX_RECENTRES", "margins_ok"]
+__all__ = ["SUCCESS", "INFEASIBLE", "MAX_RECENTRES"]
 
 #: Ipopt statuses taken as a solution / as a proof of infeasibility.
 SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 INFEASIBLE = ("Infeasible_Problem_Detected",)
-
-
-def margins_ok(m: dict, tol: float) -> bool:
-    """Whether every dense-check margin ``(margin, time)`` is at least ``-tol``."""
-    return all(v[0] >= -tol for v in m.values())
 
 
 def _nlp_input(prob, sv, P, T0, tau_wp, mode, fixed_s: bool, gram, weight_factor=1.0):
@@ -107,11 +100,6 @@ def _nlp_input(prob, sv, P, T0, tau_wp, mode, fixed_s: bool, gram, weight_factor
                     Wpos=Wpos.reshape(nI, n), Wvel=Wvel.reshape(nI, n),
                     lp=lp, lbg=lbg, ubg=ubg,
                     lbx=lbx, ubx=ubx, x0=x0)
-
-
-def _dense_check(prob, traj):
-    # issue 14: chunked (bounded memory at any duration), planner.constraints.dense_check
-    return dense_check(prob.fmap, traj, prob.lim, prob.opts.dense_dt)
 
 
 #: How many times the windows of free passage times (planner.passage) may be re-centred
@@ -289,30 +277,32 @@ def _label(stage) -> str:
     return "free" if stage[1] else "fixed"
 
 
-def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
+def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats, first=None,
+                      keep_first=None):
     """Solve with refinement of the collocation grid until the dense check passes.
 
     With free passage times (:func:`free_allocation`, :mod:`planner.passage`) the NLP runs in
-    stages (:func:`_stages`): first with the given allocation ``tau_wp``, then with the
-    passage times free, warm-started from that optimum, then (``min_time``) a polish with the
-    smaller smoothness weight :data:`POLISH_WEIGHT_FACTOR`. The windows are re-centred on the
-    solution and the stage solved again while a passage time sits on a window edge (at most
+    stages (:func:`_stages`): first with the given allocation ``tau_wp``, then with the passage
+    times free, warm-started from that optimum, then (``min_time``) a polish with the smaller
+    smoothness weight :data:`POLISH_WEIGHT_FACTOR`. The windows are re-centred on the solution
+    and the stage solved again while a passage time sits on a window edge (at most
     :data:`MAX_RECENTRES` times; when such a re-solve fails, the converged solve before it
-    stands, ``stats["recentre_fallbacks"]``). A polish started cold that is given up is
-    solved once more, warm from the free stage's optimum (``planner.grid.WARM_START
+    stands, ``stats["recentre_fallbacks"]``). A polish started cold that is given up is solved
+    once more, warm from the free stage's optimum (``planner.grid.WARM_START
     ["polish_restart"]``, :data:`WARM_POLISH_GIVE_UP`, ``stats["polish_restarts"]``). A first
-    stage that fails (or is given up after a run of
-    infeasible iterates, :data:`FIXED_GIVE_UP`) after passing a feasible iterate shorter
-    than the guess starts again there (:data:`FIXED_RESTARTS`), a free stage likewise
-    from its best iterate (:data:`FREE_RESTARTS`; also after a run of infeasible iterates,
-    :data:`FREE_GIVE_UP`), and once more from the nudged fixed
-    optimum when that fails too (``PlanOptions.free_starts``, ``stats["free_starts"]``: how
-    many starts). A stage that fails hands on the last
-    successful stage's optimum (``stats["allocation"]``: "free" or "fixed", with the failed
-    stage and its status after a fall-back; ``stats["allocation_stages"]``: (stage, status,
-    iterations) of every solve). The grid is refined after the last stage, in the knot spans
-    where the dense check fails (:data:`LOCAL_REFINEMENT`). ``res["tau_wp"]`` is the
-    allocation of the returned solution.
+    stage that fails (or is given up after a run of infeasible iterates, :data:`FIXED_GIVE_UP`)
+    after passing a feasible iterate shorter than the guess starts again there
+    (:data:`FIXED_RESTARTS`), a free stage likewise from its best iterate
+    (:data:`FREE_RESTARTS`; also after a run of infeasible iterates, :data:`FREE_GIVE_UP`), and
+    once more from the nudged fixed optimum when that fails too (``PlanOptions.free_starts``,
+    ``stats["free_starts"]``: how many starts). A stage that fails hands on the last successful
+    stage's optimum (``stats["allocation"]``: "free" or "fixed", with the failed stage and its
+    status after a fall-back; ``stats["allocation_stages"]``: (stage, status, iterations) of
+    every solve). The grid is refined after the last stage, in the knot spans where the dense
+    check fails (:data:`LOCAL_REFINEMENT`). ``res["tau_wp"]`` is the allocation of the returned
+    solution. ``keep_first`` (a list) gets the first stage's optimum appended, which
+    ``first`` takes to start at the free stage without solving the first again
+    (``planner.mintime``'s two free-stage starts, ``PlanOptions.free_stage_start``).
     """
     opts = prob.opts
     sps = opts.samples_per_span
@@ -331,6 +321,12 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
     recentred = None     # the converged solve before a re-centring: (pr, solution, res, sv)
     stats["allocation"] = "fixed"
     stats["allocation_stages"] = []
+    if first is not None:             # the first stage's optimum given: its free stage next
+        done, k, warm = [first], 1, True
+        pr, (P, cy, s, tau_wp), res, _, sv = first
+        prev = (sv, res, "stage")
+        pr = pr.with_passage(windows(pr.knots, pr.structure.degree, tau_wp))
+        stats["allocation"] = _label(stages[1])
     while True:
         name, _, factor = stages[k]
         t0 = time.perf_counter()
@@ -358,7 +354,8 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
                         else RESTART_GIVE_UP if (name == "free" and restarts) or polish
                         else FREE_GIVE_UP if name == "free"
                         else FIXED_GIVE_UP if not done and not fixed_s else None,
-                        POLISH_FIRST_GAIN if polish and fresh else None)
+                        POLISH_FIRST_GAIN if polish and fresh else None,
+                        False if opts.free_stage_start == "exact" else None)
         was_fresh, fresh = fresh, False
         stats["iterations"] += res["iterations"]
         stats["solve_time_s"] += res["solve_time_s"]
@@ -452,6 +449,8 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
             pr = pr.with_passage(windows(pr.knots, pr.structure.degree, tau_wp))
             continue
         elif k + 1 < len(stages):
+            if k == 0 and keep_first is not None:
+                keep_first.append((pr, (P, cy, s, tau_wp), res, k, sv))
             done.append((pr, (P, cy, s, tau_wp), res, k, sv))
             k += 1
             best_it, fresh = None, True
@@ -473,28 +472,3 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats):
         else:
             sps *= 2
             pr = pr.with_samples(sps)
-
-
-def _checked(pr, P, T, tau_wp, cy):
-    """``(trajectory, dense-check margins)`` of a solution (``None`` when it is not finite).
-
-    The boundary and waypoint rows hold to :data:`planner.nlp.PLAN_EQUALITY_TOL` in every
-    plan, whatever Ipopt's status: a solve that ends "Solved_To_Acceptable_Level" meets them
-    only to Ipopt's ``acceptable_constr_viol_tol`` (1e-2), a handed-on iterate
-    (:func:`_best_iterate`) to :data:`RESTART_FEASIBLE`. With the load spline alone such a
-    solution is projected onto those rows first (:meth:`planner.solve._Problem.project`),
-    then checked; with a joint yaw spline (not projected) an unmet row fails the check as the
-    margin ``"equality_rows"`` (``1 - residual / PLAN_EQUALITY_TOL``)."""
-    try:
-        rows = pr.equality_rows(tau_wp, T)                  # built once per check
-        r = pr.equality_residual(P, tau_wp, T, rows)
-        if r > PLAN_EQUALITY_TOL and cy is None:
-            P = pr.project(P, tau_wp, T, rows)
-            r = pr.equality_residual(P, tau_wp, T, rows)
-        traj = pr.trajectory(P, T, tau_wp, cy)
-        margins = _dense_check(pr, traj)
-    except (ValueError, InvalidInputError, np.linalg.LinAlgError):
-        return None, {"nonfinite": (-math.inf, 0.0)}
-    if not r <= PLAN_EQUALITY_TOL:                           # (also NaN)
-        margins["equality_rows"] = (1.0 - r / PLAN_EQUALITY_TOL, 0.0)
-    return traj, margins

@@ -159,7 +159,7 @@ def _on_equality_rows(sv, st, P, s_seg, p, lbg, ubg):
     ending "Solved_To_Acceptable_Level" meets them only to Ipopt's
     ``acceptable_constr_viol_tol``, 1e-2: a 1 cm waypoint miss or a jump at a join), so every
     returned plan passes its waypoints and is C^6, as the global NLP's plans
-    (``planner.refine._checked``). The correction ``D`` has the least integral of its
+    (``planner.checked._checked``). The correction ``D`` has the least integral of its
     :data:`planner.solve.PROJECTION_ORDER`-th derivative over the segments (as
     ``planner.solve._Problem.project``: a least-squares one bends the spline near the
     joins, its high derivatives break the limits); then the dense check decides."""
@@ -229,7 +229,7 @@ def _solve_level(prob, st, T0, P0, weights, progress, stats, s_box=(1e-2, 1e2),
     ``s_box``: the bounds of every time scale ``s_i = T0_i / T_i``; ``max_iter``: Ipopt's
     iteration budget (default ``PlanOptions.max_iter``). ``res["P"]`` holds the control points.
     """
-    from .refine import _dense_check, margins_ok
+    from .checked import _dense_check, margins_ok
 
     opts = prob.opts
     x0 = np.concatenate([P0.reshape(-1, order="F"), np.ones(st.S)])

@@ -27,6 +27,7 @@ from dynamics.errors import InfeasibleError, InvalidInputError, MissionError, So
 from dynamics.flatness import FlatnessMap
 
 from .boundary import END_ORDERS, end_values
+from .checked import margins_ok
 from .constraints import ResolvedLimits, check_samples, resolve_limits, worst_of
 from .limits import active_rows
 from .mintime import _min_time_cascade, _min_time_with_times  # noqa: E402
@@ -34,7 +35,7 @@ from .nlp import N_XD, Structure
 from .options import PlanOptions
 from .passage import free_allocation, waypoint_support
 from .prechecks import _min_duration_bound, _prechecks
-from .refine import INFEASIBLE, SUCCESS, _solve_allocation, margins_ok
+from .refine import INFEASIBLE, SUCCESS, _solve_allocation
 from .result import PlanResult
 from .sample_functions import evaluation
 from .spline import basis_matrix, derivative_gram, distinct_sorted

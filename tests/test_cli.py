@@ -134,6 +134,10 @@ def test_bad_planner_option_exit_3(tmp_path, capsys):
     p.write_text("[planner]\nsample_dt = -1.0\n" + MISSION)
     rc, out, err = run(["plan", p, "-o", tmp_path / "o.csv"], capsys)
     assert rc == 3 and "sample_dt" in error_line(err)
+    p.write_text('[planner]\nfree_stage_start = "best"\n' + MISSION)
+    rc, out, err = run(["plan", p, "-o", tmp_path / "o.csv"], capsys)
+    assert rc == 3 and ("option free_stage_start must be one of convex, exact, both, got 'best'"
+                        in error_line(err))
     assert sorted(x.name for x in tmp_path.iterdir()) == ["opt.toml"]
 
 

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import scipy.linalg
 from hessian_check import (  # tests/hessian_check.py
     callback_and_ad_hessians,
@@ -112,15 +113,18 @@ def test_the_convex_phase_lasts_while_the_time_scale_moves(vm_sample_functions):
     assert not cb.convex and 3 * k < cb.convex_evals < 4 * k
 
 
-def test_every_passage_solve_of_a_plan_starts_convexified(monkeypatch):
+@pytest.mark.parametrize("start", ["convex", "exact", "both"])
+def test_every_passage_solve_of_a_plan_starts_convexified(monkeypatch, start):
     """A min_time plan with free passage times (zig-zag of 4 waypoints): the first stage
     (fixed allocation) is exact throughout, every solve with passage times starts
     convexified and turns exact before it ends (planner.nlp.solve_nlp restarts the callback
-    before each solve)."""
+    before each solve); with ``free_stage_start = "exact"`` none is convexified, with
+    "both" the first stage is solved once, then the passage solves of the convexified
+    start, then those of the exact one (a tie here: the convexified start's plan kept)."""
     from test_passage import _zigzag
 
     import planner.refine as refine
-    from planner.api import plan
+    from planner.api import PlanOptions, plan
 
     seen, restarts = [], []
     real_solve, real_restart = refine.solve_nlp, sh.SampleHessian.restart
@@ -139,9 +143,21 @@ def test_every_passage_solve_of_a_plan_starts_convexified(monkeypatch):
 
     monkeypatch.setattr(refine, "solve_nlp", spy)
     monkeypatch.setattr(sh.SampleHessian, "restart", restart)
-    res = plan(_zigzag(4))
+    res = plan(_zigzag(4), PlanOptions(free_stage_start=start))
     assert res.stats["allocation"] == "free"
     fixed = [s for s in seen if not s[0]]
     free = [s for s in seen if s[0]]
     assert fixed and all(n == 0 for _, n, _, _ in fixed)
-    assert free and all(1 <= n <= its and not convex for _, n, its, convex in free), free
+    assert free and all(not convex for *_, convex in free), free
+    n_conv = [1 <= n <= its for _, n, its, _ in free]
+    if start == "convex":
+        assert all(n_conv)
+    elif start == "exact":
+        assert not any(n_conv)
+    else:
+        assert seen[:len(fixed)] == fixed                     # the first stage once, first
+        k = n_conv.index(False)
+        assert k >= 2 and all(n_conv[:k]) and not any(n_conv[k:]), n_conv
+        c = res.stats["free_stage_candidates"]
+        assert abs(c["exact"][0] / c["convex"][0] - 1.0) < 1e-6
+        assert res.stats["free_stage_start"] == "convex" and res.duration == c["convex"][0]

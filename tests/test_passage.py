@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hessian_check import callback_and_ad_hessians  # tests/hessian_check.py
 
+import planner.checked as checked_mod
 import planner.refine as solve_mod
 from benchmarks.cases import scaling_mission
 from benchmarks.ensemble_ab import random_zigzag
@@ -416,7 +417,7 @@ def test_restart_that_stays_infeasible_is_given_up(monkeypatch, zigzag_plans):
     That iterate misses a waypoint by 0.93 mm (measured): its control points are projected
     onto the waypoint and boundary rows (``planner.solve._Problem.project``), so the plan
     passes every waypoint exactly; without the projection the equality check
-    (``planner.refine._checked``) rejects the iterate, and without both the plan misses."""
+    (``planner.checked._checked``) rejects the iterate, and without both the plan misses."""
     from planner.solve import _Problem
 
     calls = _budget_first(monkeypatch, True, 6)
@@ -437,7 +438,7 @@ def test_restart_that_stays_infeasible_is_given_up(monkeypatch, zigzag_plans):
     kept = plan(m, PlanOptions(free_starts=0))
     assert "best feasible iterate" not in kept.stats["allocation"]
     assert _met_at_times(kept) < WAYPOINT_TOL
-    monkeypatch.setattr(solve_mod, "PLAN_EQUALITY_TOL", np.inf)
+    monkeypatch.setattr(checked_mod, "PLAN_EQUALITY_TOL", np.inf)
     calls.clear()
     raw = plan(m, PlanOptions(free_starts=0))
     assert raw.duration == pytest.approx(res.duration, rel=1e-9)
@@ -449,7 +450,7 @@ def test_acceptable_level_solutions_are_put_through_their_waypoints(monkeypatch,
     """A solve that ends "Solved_To_Acceptable_Level" meets the waypoint and boundary rows
     only to Ipopt's ``acceptable_constr_viol_tol`` (1e-2). Here every solve's solution is
     shifted by 0.2 mm (a translation: no limit row changes) and reported so: the plan still
-    passes every waypoint (``planner.refine._checked`` projects it back onto its rows), and
+    passes every waypoint (``planner.checked._checked`` projects it back onto its rows), and
     with that check off it would miss them by the shift."""
     from planner.nlp import join_x, split_passage, split_x
 
@@ -473,7 +474,7 @@ def test_acceptable_level_solutions_are_put_through_their_waypoints(monkeypatch,
     assert _met_at_times(res) < WAYPOINT_TOL
     assert res.stats["waypoint_miss_m"] < WAYPOINT_TOL
     assert min(res.stats["dense_check_margins"].values()) >= -PlanOptions().check_tol
-    monkeypatch.setattr(solve_mod, "PLAN_EQUALITY_TOL", np.inf)
+    monkeypatch.setattr(checked_mod, "PLAN_EQUALITY_TOL", np.inf)
     raw = plan(m, PlanOptions())
     assert _met_at_times(raw) == pytest.approx(shift, rel=0.05)
     assert raw.stats["waypoint_miss_m"] == pytest.approx(shift, rel=0.05)
