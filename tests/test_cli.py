@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -139,6 +140,24 @@ def test_bad_planner_option_exit_3(tmp_path, capsys):
     assert rc == 3 and ("option free_stage_start must be one of convex, exact, both, got 'best'"
                         in error_line(err))
     assert sorted(x.name for x in tmp_path.iterdir()) == ["opt.toml"]
+
+
+def test_both_free_stage_starts_are_summarised(tmp_path, capsys):
+    """``[planner] free_stage_start = "both"`` on a 3-waypoint mission: the summary names the
+    start kept and both candidates' durations, the plan's duration the shorter."""
+    p = tmp_path / "both.toml"
+    p.write_text('[planner]\nfree_stage_start = "both"\n' + MISSION.replace(
+        "position = [3.0, 0.0, 0.0]", "position = [1.5, 1.0, 0.5]\n\n[[waypoints]]\n"
+        "position = [3.0, 0.0, 0.0]"))
+    rc, out, err = run(["plan", p, "-o", tmp_path / "o.csv"], capsys)
+    assert rc == 0, err
+    line = next(x for x in out.splitlines() if x.startswith("free stage"))
+    kept, conv, exact = re.fullmatch(
+        r"free stage +(convex|exact) start kept \(convex ([0-9.]+) s, exact ([0-9.]+) s\)",
+        line).groups()
+    dur = float(next(x for x in out.splitlines() if x.startswith("duration")).split()[1])
+    assert dur == pytest.approx(min(float(conv), float(exact)), abs=1e-4)
+    assert kept == ("exact" if float(exact) < float(conv) else "convex")
 
 
 def _raising_plan(exc):

@@ -202,6 +202,10 @@ def _summary(result: Any, mission: Any, files: list[str], wall: float) -> list[s
     lines.append(f"solver       {status}" + (f", {it} iterations" if it is not None else "")
                  + (f", {st:.3f} s" if isinstance(st, (int, float)) else "")
                  + f" (wall {wall:.2f} s)")
+    cands = getattr(result, "stats", {}).get("free_stage_candidates")
+    if cands:                                 # [planner] free_stage_start = "both"
+        lines.append(f"free stage   {result.stats['free_stage_start']} start kept ("
+                     + ", ".join(f"{k} {v[0]:.4f} s" for k, v in cands.items()) + ")")
     lines.append("files        " + ", ".join(files))
     return lines
 
