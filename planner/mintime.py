@@ -87,7 +87,8 @@ def _min_time_cascade(prob0, mission, opts, lim, T_lo, progress, stats):
         traj, margins, res = _solve_mod()._solve_allocation(prob.with_waypoints_at(tau_wp),
                                                             "min_time", T, P, tau_wp, False,
                                                             progress, stats, keep_first=first)
-        if traj is not None and o.free_stage_start == "both" and first:
+        if (traj is not None and o.free_stage_start == "both" and first
+                and prob.structure.hessian == "exact"):       # (L-BFGS: one start only)
             traj, margins, res = _both_starts(mission, o, lim, hessian, (T, P, tau_wp, first[0]),
                                               (traj, margins, res), progress, stats, before)
         tried.append(f"{hessian}/ctrl{o.ctrl_per_segment}: {res['status']}")
