@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+from .both_starts import ExactStart
 from .options import PlanOptions
 
 __all__ = ["_min_time_cascade", "_min_time_with_times", "_min_time_attempts"]
@@ -83,14 +84,19 @@ def _min_time_cascade(prob0, mission, opts, lim, T_lo, progress, stats):
         T *= o.duration_guess_factor
         # the fixed allocation's waypoint rows on their knot spans (sparse: a dense row per
         # waypoint made the first stage's KKT factorisation superlinear in the waypoints)
-        before, first = dict(stats), []
-        traj, margins, res = _solve_mod()._solve_allocation(prob.with_waypoints_at(tau_wp),
-                                                            "min_time", T, P, tau_wp, False,
-                                                            progress, stats, keep_first=first)
-        if (traj is not None and o.free_stage_start == "both" and first
-                and prob.structure.hessian == "exact"):       # (L-BFGS: one start only)
-            traj, margins, res = _both_starts(mission, o, lim, hessian, (T, P, tau_wp, first[0]),
-                                              (traj, margins, res), progress, stats, before)
+        before = dict(stats)
+        exact = (ExactStart(mission, o, lim, hessian, (T, P, tau_wp), before)
+                 if o.free_stage_start == "both" and prob.structure.hessian == "exact"
+                 else None)                          # (an L-BFGS free stage: one start only)
+        try:
+            traj, margins, res = _solve_mod()._solve_allocation(
+                prob.with_waypoints_at(tau_wp), "min_time", T, P, tau_wp, False, progress,
+                stats, keep_first=exact)
+            if traj is not None and exact is not None and exact.entry is not None:
+                traj, margins, res = _both_starts(exact, (traj, margins, res), stats, before)
+        finally:
+            if exact is not None:
+                exact.close()
         tried.append(f"{hessian}/ctrl{o.ctrl_per_segment}: {res['status']}")
         out = (traj, margins, res, res.get("tau_wp", tau_wp))
         if traj is not None:
@@ -108,21 +114,19 @@ _SUMMED = ("iterations", "solve_time_s", "setup_time_s")
 BOTH_STARTS_TIE = 1e-6
 
 
-def _both_starts(mission, o, lim, hessian, guess, first, progress, stats, before):
-    """``free_stage_start = "both"``: the allocation's free stage and polish solved once more,
-    started on the exact Hessian, from the first stage's optimum of the convexified start's
-    solve (``guess``: ``(T, P, tau_wp, first stage)``; ``first``: that solve's plan). The
-    shorter plan is kept, a tie (:data:`BOTH_STARTS_TIE`) to the first. ``stats`` sums both
-    solves' counters (:data:`_SUMMED`) and keeps the other keys of the plan kept
-    (``before``: ``stats`` before the first; ``allocation_stages`` of the second omit the
-    first stage); ``stats["free_stage_candidates"]``: ``{start: (duration s, iterations)}``,
-    the convexified start's iterations with the first stage's, the exact start's without."""
-    T, P, tau_wp, stage = guess
-    o2 = o.replace(free_stage_start="exact")
-    prob = _solve_mod()._Problem(mission, o2, lim, o2.samples_per_span, hessian)
-    st2 = dict(before, **{k: (0 if k == "iterations" else 0.0) for k in _SUMMED})
-    second = _solve_mod()._solve_allocation(prob.with_waypoints_at(tau_wp), "min_time", T, P,
-                                            tau_wp, False, progress, st2, first=stage)
+def _both_starts(exact, first, stats, before):
+    """``free_stage_start = "both"``: the exact-Hessian start's plan
+    (:class:`planner.both_starts.ExactStart`: the free stage and polish solved once more on
+    the exact Hessian from the convexified solve's first-stage optimum, beside it in a
+    spawned process when it can) against ``first``, the convexified start's
+    ``(trajectory, margins, res)``. The shorter plan is kept, a tie
+    (:data:`BOTH_STARTS_TIE`) to the first. ``stats`` sums both solves' counters
+    (:data:`_SUMMED`) and keeps the other keys of the plan kept (``before``: ``stats``
+    before the first; ``allocation_stages`` of the second omit the first stage); ``stats
+    ["free_stage_candidates"]``: ``{start: (duration s, iterations)}``, the convexified
+    start's iterations with the first stage's, the exact start's without;
+    ``stats["free_stage_parallel"]``: whether the exact start ran in its own process."""
+    second, st2 = exact.result()
     its1 = stats["iterations"] - before["iterations"]
     cands = {"convex": (first[0].duration, its1)}
     keep = "convex"
@@ -134,7 +138,10 @@ def _both_starts(mission, o, lim, hessian, guess, first, progress, stats, before
     if keep == "exact":
         stats.clear()
         stats.update(st2)
-    stats.update(sums, free_stage_candidates=cands, free_stage_start=keep)
+    stats.update(sums, free_stage_candidates=cands, free_stage_start=keep,
+                 free_stage_parallel=exact.parallel)
+    if exact.error is not None:
+        stats["free_stage_parallel_error"] = exact.error
     return first if keep == "convex" else second
 
 

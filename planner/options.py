@@ -179,7 +179,8 @@ class PlanOptions:
         different local optima on some missions, neither shorter on every one (measured,
         docs/mintime.md, seventh session of 2026-12-25: on random 8-16 waypoint missions 1
         plan in 8-20 shorter by 1.1-5.3 %, none longer), so ``"both"`` buys the shorter of
-        the two draws for 1.5-2.0x the CPU.
+        the two draws for 1.5-2.0x the CPU; with 2+ CPUs the second start runs in a child
+        process beside the first (:mod:`planner.both_starts`), so the wall time grows less.
     """
 
     sample_dt: float = 0.01

@@ -300,9 +300,10 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats, firs
     status after a fall-back; ``stats["allocation_stages"]``: (stage, status, iterations) of
     every solve). The grid is refined after the last stage, in the knot spans where the dense
     check fails (:data:`LOCAL_REFINEMENT`). ``res["tau_wp"]`` is the allocation of the returned
-    solution. ``keep_first`` (a list) gets the first stage's optimum appended, which
-    ``first`` takes to start at the free stage without solving the first again
-    (``planner.mintime``'s two free-stage starts, ``PlanOptions.free_stage_start``).
+    solution. ``keep_first`` (a callable) is called with the first stage's optimum (its entry
+    of ``done``) when the free stage begins; ``first`` takes such an entry to start at the
+    free stage without solving the first again (``PlanOptions.free_stage_start = "both"``,
+    :mod:`planner.both_starts`).
     """
     opts = prob.opts
     sps = opts.samples_per_span
@@ -450,7 +451,7 @@ def _solve_allocation(prob, mode, T0, P0, tau_wp, fixed_s, progress, stats, firs
             continue
         elif k + 1 < len(stages):
             if k == 0 and keep_first is not None:
-                keep_first.append((pr, (P, cy, s, tau_wp), res, k, sv))
+                keep_first((pr, (P, cy, s, tau_wp), res, k, sv))
             done.append((pr, (P, cy, s, tau_wp), res, k, sv))
             k += 1
             best_it, fresh = None, True

@@ -119,10 +119,12 @@ def test_every_passage_solve_of_a_plan_starts_convexified(monkeypatch, start):
     (fixed allocation) is exact throughout, every solve with passage times starts
     convexified and turns exact before it ends (planner.nlp.solve_nlp restarts the callback
     before each solve); with ``free_stage_start = "exact"`` none is convexified, with
-    "both" the first stage is solved once, then the passage solves of the convexified
-    start, then those of the exact one (a tie here: the convexified start's plan kept)."""
+    "both" (both starts in this process) the first stage is solved once, then the passage
+    solves of the convexified start, then those of the exact one (a tie here: the
+    convexified start's plan kept)."""
     from test_passage import _zigzag
 
+    import planner.both_starts as both_starts
     import planner.refine as refine
     from planner.api import PlanOptions, plan
 
@@ -143,6 +145,7 @@ def test_every_passage_solve_of_a_plan_starts_convexified(monkeypatch, start):
 
     monkeypatch.setattr(refine, "solve_nlp", spy)
     monkeypatch.setattr(sh.SampleHessian, "restart", restart)
+    monkeypatch.setattr(both_starts, "PARALLEL", False)        # every solve in this process
     res = plan(_zigzag(4), PlanOptions(free_stage_start=start))
     assert res.stats["allocation"] == "free"
     fixed = [s for s in seen if not s[0]]

@@ -9,6 +9,7 @@ import pytest
 from benchmarks.ensemble_ab import random_zigzag
 from dynamics.errors import InvalidInputError
 from planner.api import PlanOptions, plan
+from planner.both_starts import _usable_cpus
 from planner.mintime import BOTH_STARTS_TIE
 
 
@@ -45,3 +46,23 @@ def test_both_keeps_the_shorter_start_with_the_first_stage_solved_once(three_pla
     assert both.stats["iterations"] == (convex.stats["iterations"]
                                         + exact.stats["iterations"] - first_its[2])
     assert both.stats["allocation"] == "free" and both.success
+
+
+def test_the_exact_start_in_a_child_process_is_the_one_solved_here(three_plans, monkeypatch):
+    """With 2+ CPUs "both" runs the exact start in a child process (``python -m
+    planner.both_starts``) beside the convexified one; when the child cannot run (here: a
+    Python that exits at once) it is solved in this process instead, and the plan is the
+    same bit for bit (the child receives the first stage's optimum as it is)."""
+    import sys
+
+    par = three_plans["both"]
+    assert par.stats["free_stage_parallel"] == (_usable_cpus() >= 2)
+    assert "free_stage_parallel_error" not in par.stats
+    monkeypatch.setattr(sys, "executable", "/bin/false")
+    seq = plan(random_zigzag(4, 2), PlanOptions(free_stage_start="both"))
+    if _usable_cpus() >= 2:
+        assert seq.stats["free_stage_parallel_error"] == "the child process exited with 1"
+    assert not seq.stats["free_stage_parallel"]
+    assert seq.duration == par.duration
+    assert (seq.trajectory.control_points == par.trajectory.control_points).all()
+    assert seq.stats["free_stage_candidates"] == par.stats["free_stage_candidates"]
