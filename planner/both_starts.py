@@ -24,7 +24,11 @@ import subprocess
 import sys
 import tempfile
 
-__all__ = ["ExactStart", "PARALLEL"]
+__all__ = ["ExactStart", "PARALLEL", "SUMMED"]
+
+#: The counters of a plan's ``stats`` that the two starts sum (the exact start's own stats
+#: begin at 0 for these; ``planner.mintime._both_starts`` adds them up).
+SUMMED = ("iterations", "solve_time_s", "setup_time_s")
 
 #: Run the exact start in a child process beside the convexified one (when possible: see the
 #: module docstring). Measured on 2 cores (docs/mintime.md, seventh session of 2026-12-25):
@@ -70,8 +74,7 @@ def _run(payload, entry=None):
         sv, _ = get_solver(pr.structure, o2.print_level, o2.max_iter, o2.tol, False, False)
         entry = (pr, sol, res, 0, sv)
     prob = solve._Problem(mission, o2, lim, o2.samples_per_span, hessian)
-    st2 = dict(before, **{k: (0 if k == "iterations" else 0.0)
-                          for k in ("iterations", "solve_time_s", "setup_time_s")})
+    st2 = dict(before, **{k: (0 if k == "iterations" else 0.0) for k in SUMMED})
     out = solve._solve_allocation(prob.with_waypoints_at(tau_wp), "min_time", T, P, tau_wp,
                                   False, None, st2, first=entry)
     return out, st2

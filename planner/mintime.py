@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 
-from .both_starts import ExactStart
+from .both_starts import SUMMED, ExactStart
 from .options import PlanOptions
 
 __all__ = ["_min_time_cascade", "_min_time_with_times", "_min_time_attempts"]
@@ -82,13 +82,13 @@ def _min_time_cascade(prob0, mission, opts, lim, T_lo, progress, stats):
         prob = _solve_mod()._Problem(mission, o, lim, o.samples_per_span, hessian)
         T, P, tau_wp = _solve_mod()._guess_duration(prob, prob.gram(), T_lo)
         T *= o.duration_guess_factor
-        # the fixed allocation's waypoint rows on their knot spans (sparse: a dense row per
-        # waypoint made the first stage's KKT factorisation superlinear in the waypoints)
         before = dict(stats)
         exact = (ExactStart(mission, o, lim, hessian, (T, P, tau_wp), before)
                  if o.free_stage_start == "both" and prob.structure.hessian == "exact"
                  else None)                          # (an L-BFGS free stage: one start only)
         try:
+            # the fixed allocation's waypoint rows on their knot spans (sparse: a dense row
+            # per waypoint made the first stage's KKT factorisation superlinear in them)
             traj, margins, res = _solve_mod()._solve_allocation(
                 prob.with_waypoints_at(tau_wp), "min_time", T, P, tau_wp, False, progress,
                 stats, keep_first=exact)
@@ -106,8 +106,6 @@ def _min_time_cascade(prob0, mission, opts, lim, T_lo, progress, stats):
     return out
 
 
-#: The counters of ``stats`` that :func:`_both_starts` sums over its two solves.
-_SUMMED = ("iterations", "solve_time_s", "setup_time_s")
 #: :func:`_both_starts` keeps the exact start's plan only when it is shorter by more than
 #: this (relative): the two often end in the same optimum, differing at Ipopt's tolerance
 #: (1e-9 .. 1e-8 relative on random 4-6 waypoint missions; measured, docs/mintime.md).
@@ -116,16 +114,16 @@ BOTH_STARTS_TIE = 1e-6
 
 def _both_starts(exact, first, stats, before):
     """``free_stage_start = "both"``: the exact-Hessian start's plan
-    (:class:`planner.both_starts.ExactStart`: the free stage and polish solved once more on
-    the exact Hessian from the convexified solve's first-stage optimum, beside it in a
-    spawned process when it can) against ``first``, the convexified start's
-    ``(trajectory, margins, res)``. The shorter plan is kept, a tie
-    (:data:`BOTH_STARTS_TIE`) to the first. ``stats`` sums both solves' counters
-    (:data:`_SUMMED`) and keeps the other keys of the plan kept (``before``: ``stats``
-    before the first; ``allocation_stages`` of the second omit the first stage); ``stats
-    ["free_stage_candidates"]``: ``{start: (duration s, iterations)}``, the convexified
-    start's iterations with the first stage's, the exact start's without;
-    ``stats["free_stage_parallel"]``: whether the exact start ran in its own process."""
+    (:class:`planner.both_starts.ExactStart`: the free stage and polish solved once more on the
+    exact Hessian from the convexified solve's first-stage optimum, beside it in a child
+    process when it can) against ``first``, the convexified start's ``(trajectory, margins,
+    res)``. The shorter plan is kept, a tie (:data:`BOTH_STARTS_TIE`) to the first. ``stats``
+    sums both solves' counters (:data:`planner.both_starts.SUMMED`) and keeps the other keys of
+    the plan kept (``before``: ``stats`` before the first; ``allocation_stages`` of the second
+    omit the first stage); ``stats["free_stage_candidates"]``: ``{start: (duration s,
+    iterations)}``, the convexified start's iterations with the first stage's, the exact
+    start's without; ``stats["free_stage_parallel"]``: whether the exact start ran in its own
+    process."""
     second, st2 = exact.result()
     its1 = stats["iterations"] - before["iterations"]
     cands = {"convex": (first[0].duration, its1)}
@@ -134,7 +132,7 @@ def _both_starts(exact, first, stats, before):
         cands["exact"] = (second[0].duration, st2["iterations"])
         if second[0].duration < first[0].duration * (1.0 - BOTH_STARTS_TIE):
             keep = "exact"
-    sums = {k: stats[k] + st2[k] for k in _SUMMED}
+    sums = {k: stats[k] + st2[k] for k in SUMMED}
     if keep == "exact":
         stats.clear()
         stats.update(st2)
