@@ -15,12 +15,14 @@ reversed on every other mission), each process capped at ``--cap`` s of wall tim
 missions (:func:`random_zigzag`) are seeded: a start and a goal at rest and ``n - 2``
 interior waypoints 1-2 m apart, heading +-60 deg around +x, heights 0..1 m; vehicle and
 limits of :func:`benchmarks.cases.scaling_mission` (``--rotors``: with the bundled
-examples' rotor rows). A child reports the user + system CPU of its ``plan`` call, the
+examples' rotor rows). A child reports the user + system CPU of its ``plan`` call (with its
+own children's: ``free_stage_start = "both"`` runs a second start in one), its wall time, the
 iterations, the duration and the allocation stages.
 
 The summary per variant against the first: geometric mean and median of the per-mission
 CPU ratios (over the missions both planned), how many plans are shorter / longer by more
-than 0.1 %, and the failures (typed errors and time-outs).
+than 0.1 %, the geometric mean of the wall-time ratios, and the failures (typed errors and
+time-outs).
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ import math  # noqa: E402
 import statistics  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
+import time  # noqa: E402
 
 __all__ = ["random_zigzag", "child", "summary", "main"]
 
@@ -74,15 +77,19 @@ def child(n: int, seed: int, rotors: bool, changes: dict) -> dict:
 
     from planner.api import PlanOptions, plan
 
+    def used() -> float:         # this process and its waited-for children (a "both" plan's
+        return sum(r.ru_utime + r.ru_stime      # second start: planner.both_starts)
+                   for r in (resource.getrusage(resource.RUSAGE_SELF),
+                             resource.getrusage(resource.RUSAGE_CHILDREN)))
+
     m = random_zigzag(n, seed, rotors)
-    r0 = resource.getrusage(resource.RUSAGE_SELF)
+    c0, w0 = used(), time.perf_counter()
     try:
         res = plan(m, PlanOptions(**changes))
     except (ValueError, RuntimeError) as e:
         return {"error": f"{type(e).__name__}: {str(e).splitlines()[0][:160]}"}
-    r1 = resource.getrusage(resource.RUSAGE_SELF)
-    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
-    return {"cpu_s": round(cpu, 3), "duration_s": float(res.duration),
+    cpu, wall = used() - c0, time.perf_counter() - w0
+    return {"cpu_s": round(cpu, 3), "wall_s": round(wall, 3), "duration_s": float(res.duration),
             "iterations": int(res.stats["iterations"]),
             "stages": [list(s) for s in res.stats.get("allocation_stages", [])],
             "allocation": res.stats.get("allocation")}
@@ -117,6 +124,8 @@ def summary(rows: list, labels: list) -> list[str]:
         if lab != base and both:
             ratios = [r[lab]["cpu_s"] / r[base]["cpu_s"] for r in both]
             gm = math.exp(statistics.fmean(math.log(x) for x in ratios))
+            walls = [r[lab]["wall_s"] / r[base]["wall_s"] for r in both
+                     if "wall_s" in r[lab] and "wall_s" in r[base]]
             rel = [r[lab]["duration_s"] / r[base]["duration_s"] - 1 for r in both]
             shorter = sum(x < -SAME_DURATION for x in rel)
             longer = sum(x > SAME_DURATION for x in rel)
@@ -124,6 +133,9 @@ def summary(rows: list, labels: list) -> list[str]:
                      f"{statistics.median(ratios):.2f} (min {min(ratios):.2f}, max "
                      f"{max(ratios):.2f}); duration: {shorter} shorter, {longer} longer "
                      f"(> 0.1 %), mean {100 * statistics.fmean(rel):+.2f} %")
+            if walls:
+                line += (f"; wall / {base}: geometric mean "
+                         f"{math.exp(statistics.fmean(math.log(x) for x in walls)):.2f}")
         out.append(line)
     return out
 

@@ -344,3 +344,21 @@ def test_kkt_fill_benchmark_counts_the_waypoint_rows_and_solves_both():
     assert s["jac_nnz"] < d["jac_nnz"] and s["L_nnz"] < d["L_nnz"] and r["flops_ratio"] > 1
     assert d["status"] == s["status"] == "Solve_Succeeded"
     assert s["f"] == pytest.approx(d["f"], rel=1e-6)        # Ipopt's tol
+
+
+def test_ensemble_summary_compares_cpu_wall_and_durations():
+    """``benchmarks.ensemble_ab.summary``: per variant against the first, over the missions
+    both planned: CPU and wall-time ratios (geometric means), shorter / longer plans."""
+    from benchmarks.ensemble_ab import summary
+
+    rows = [{"a": {"cpu_s": 2.0, "wall_s": 2.0, "duration_s": 4.0},
+             "b": {"cpu_s": 4.0, "wall_s": 2.2, "duration_s": 3.8}},
+            {"a": {"cpu_s": 1.0, "wall_s": 1.0, "duration_s": 2.0},
+             "b": {"cpu_s": 1.0, "wall_s": 1.1, "duration_s": 2.0}},
+            {"a": {"cpu_s": 1.0, "wall_s": 1.0, "duration_s": 2.0}, "b": {"error": "x"}}]
+    a, b = summary(rows, ["a", "b"])
+    assert a == "a: planned 3/3 (failed 0), median CPU 1.00 s"
+    assert b.startswith("b: planned 2/3 (failed 1), median CPU 2.50 s; CPU / a: geometric "
+                        "mean 1.41, median 1.50 (min 1.00, max 2.00); duration: 1 shorter, "
+                        "0 longer (> 0.1 %), mean -2.50 %")
+    assert b.endswith("; wall / a: geometric mean 1.10")
