@@ -77,8 +77,10 @@ def child(n: int, seed: int, rotors: bool, changes: dict) -> dict:
 
     from planner.api import PlanOptions, plan
 
-    def used() -> float:         # this process and its waited-for children (a "both" plan's
-        return sum(r.ru_utime + r.ru_stime      # second start: planner.both_starts)
+    def used() -> float:
+        """CPU s of this process and its waited-for children (a "both" plan's second start,
+        planner.both_starts)."""
+        return sum(r.ru_utime + r.ru_stime
                    for r in (resource.getrusage(resource.RUSAGE_SELF),
                              resource.getrusage(resource.RUSAGE_CHILDREN)))
 
